@@ -1,0 +1,421 @@
+//! The CBF-QP safety filter (CONTRACT section 3, "Filter").
+//!
+//! Owns: `SafetyFilter`, built once per synthesised automaton and then queried without
+//! allocation: for a mode, a state and a nominal control it picks the CBFs of the chosen kind
+//! (switch-aware `h_{q,q'}`, the local `h_q`, or the global CBF), forms the constraints
+//! `grad h (f_q + g_q u) + alpha (h - delta) >= 0` and solves `min |u - u_nom|^2` over the box
+//! with them (`qp`). It must not know about HTTP or storage.
+//!
+//! Soundness margin `delta`. A grid CBF is exact only at its nodes; between them multilinear
+//! interpolation misplaces the zero level by up to about half a cell, and more across the guard's
+//! kink. For every grid CBF the filter therefore keeps `h >= delta` with
+//! `delta = 1/2 sum_i max |dB/dx_i| dx_i`, the maxima taken over the nodes within two cells of
+//! the zero level: a Lipschitz bound of `B` across half a cell, so the interpolated value stays
+//! `delta` away from where the true zero level can be. Analytic CBFs are exact and get no margin.
+//! In addition, within one cell of a guard (measured along the guard's own gradient) the
+//! switch-aware filter also enforces the next mode's local CBF, so the state reaches the guard
+//! inside `C_q'`. `FilterConfig` turns both off to reproduce the bare method.
+
+pub mod qp;
+
+use thiserror::Error;
+
+use crate::barrier::{Barrier, BarrierError, GridBarrier};
+use crate::grid::MAX_AXES;
+use crate::levelset::ControlAffine;
+use crate::sets::ImplicitSet;
+use crate::spec::Automaton;
+use crate::synthesis::Synthesis;
+use qp::{BoxQp, QpError, QpStatus};
+
+/// The largest number of controls a filter handles without allocating.
+pub const MAX_CONTROLS: usize = 8;
+/// The largest number of constraints one query may carry.
+pub const MAX_CONSTRAINTS: usize = 16;
+
+/// Which CBFs a query enforces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CbfChoice {
+    /// `h_{q,q'}` for each q' in `next` (the local CBF where q has no transitions).
+    SwitchAware,
+    /// The mode's local CBF alone (switch-unaware).
+    Local,
+    /// The automaton's global CBF.
+    Global,
+}
+
+/// How the filter turns the method into closed-loop guarantees on a grid.
+#[derive(Debug, Clone, Copy)]
+pub struct FilterConfig {
+    /// Enforce `h >= delta` on grid CBFs (see the module comment).
+    pub grid_margin: bool,
+    /// Near a guard, also enforce the next mode's local CBF.
+    pub guard_lookahead: bool,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        FilterConfig { grid_margin: true, guard_lookahead: true }
+    }
+}
+
+/// Why a query could not be answered.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum FilterError {
+    #[error("there is no mode named `{0}`")]
+    UnknownMode(String),
+    #[error("there is no transition from `{from}` to `{to}`")]
+    UnknownNext { from: String, to: String },
+    #[error("`{what}` needs {expected} entries, got {found}")]
+    Dimension { what: &'static str, expected: usize, found: usize },
+    #[error("`{what}[{index}]` is not a finite number")]
+    NonFinite { what: &'static str, index: usize },
+    #[error("the state lies outside the grid: {0}")]
+    OutsideGrid(String),
+    #[error("this automaton has no global_cbf")]
+    NoGlobalCbf,
+    #[error("too many constraints in one query ({0}, at most {MAX_CONSTRAINTS})")]
+    TooManyConstraints(usize),
+    #[error("the QP solver failed: {0}")]
+    Solver(String),
+}
+
+impl From<BarrierError> for FilterError {
+    fn from(e: BarrierError) -> Self {
+        match e {
+            BarrierError::NonFinite { axis } => FilterError::NonFinite { what: "state", index: axis },
+            other => FilterError::OutsideGrid(other.to_string()),
+        }
+    }
+}
+
+/// A CBF the filter may enforce, with its name and margin.
+#[derive(Debug, Clone)]
+pub struct NamedBarrier {
+    /// `refined:dry-ice`, `local:dry` or `global`.
+    pub name: String,
+    pub barrier: Barrier,
+    pub delta: f64,
+}
+
+#[derive(Debug, Clone)]
+struct SwitchBarrier {
+    to: usize,
+    /// Index into `barriers`.
+    barrier: usize,
+    guard: usize,
+}
+
+#[derive(Debug, Clone)]
+struct ModeFilter {
+    local: usize,
+    switch_aware: Vec<SwitchBarrier>,
+}
+
+#[derive(Debug, Clone)]
+struct GuardInfo {
+    set: ImplicitSet,
+    /// How much the guard function changes across one cell near its zero level.
+    band: f64,
+}
+
+/// One enforced constraint and its numbers at the query's state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConstraintReport {
+    /// Index of the CBF (see `SafetyFilter::barrier_name`).
+    pub barrier: usize,
+    pub h: f64,
+    pub lf_h: f64,
+    pub lg_h: [f64; MAX_CONTROLS],
+    /// `lf_h + lg_h u + alpha (h - delta)` at the returned u: >= 0 when satisfied.
+    pub slack: f64,
+    pub delta: f64,
+}
+
+/// The answer to a query.
+#[derive(Debug, Clone)]
+pub struct FilterOutput {
+    pub u: Vec<f64>,
+    pub status: QpStatus,
+    pub max_violation: f64,
+    pub constraints: Vec<ConstraintReport>,
+}
+
+impl FilterOutput {
+    /// An output buffer that queries on an automaton with `m` controls fill without allocating.
+    pub fn with_controls(m: usize) -> FilterOutput {
+        FilterOutput {
+            u: vec![0.0; m],
+            status: QpStatus::Unchanged,
+            max_violation: 0.0,
+            constraints: Vec::with_capacity(MAX_CONSTRAINTS),
+        }
+    }
+}
+
+/// A query: mode index, state, nominal control, which CBFs.
+#[derive(Debug, Clone, Copy)]
+pub struct Query<'a> {
+    pub mode: usize,
+    pub state: &'a [f64],
+    pub u_nom: &'a [f64],
+    /// Target modes of the transitions to respect (`None`: every transition out of `mode`).
+    pub next: Option<&'a [usize]>,
+    pub choice: CbfChoice,
+}
+
+/// The safety filter of one synthesised automaton.
+#[derive(Debug, Clone)]
+pub struct SafetyFilter {
+    automaton: Automaton,
+    barriers: Vec<NamedBarrier>,
+    modes: Vec<ModeFilter>,
+    guards: Vec<GuardInfo>,
+    global: Option<usize>,
+    config: FilterConfig,
+}
+
+impl SafetyFilter {
+    /// Builds the filter: gradient grids for every grid CBF, margins, guard bands.
+    pub fn new(automaton: Automaton, synthesis: &Synthesis, config: FilterConfig) -> SafetyFilter {
+        let grid = automaton.grid.clone();
+        let mut barriers = Vec::new();
+        let margin = |b: &GridBarrier| -> f64 {
+            if !config.grid_margin {
+                return 0.0;
+            }
+            let band = near_zero_level(b.grid(), b.values(), 2);
+            b.half_cell_lipschitz_margin(|node| band[node])
+        };
+        let mut locals = Vec::with_capacity(automaton.modes.len());
+        for (q, mode) in automaton.modes.iter().enumerate() {
+            let barrier = if mode.refine_cbf {
+                Barrier::Grid(GridBarrier::new(&grid, synthesis.modes[q].local.clone()))
+            } else {
+                Barrier::Analytic(mode.cbf.clone())
+            };
+            let delta = match &barrier {
+                Barrier::Grid(g) => margin(g),
+                Barrier::Analytic(_) => 0.0,
+            };
+            locals.push(barriers.len());
+            barriers.push(NamedBarrier { name: format!("local:{}", mode.name), barrier, delta });
+        }
+        let mut modes: Vec<ModeFilter> =
+            locals.iter().map(|&l| ModeFilter { local: l, switch_aware: Vec::new() }).collect();
+        let mut guards = Vec::new();
+        for (k, t) in automaton.transitions.iter().enumerate() {
+            let gb = GridBarrier::new(&grid, synthesis.transitions[k].refined.clone());
+            let delta = margin(&gb);
+            let idx = barriers.len();
+            barriers.push(NamedBarrier {
+                name: format!("refined:{}-{}", automaton.modes[t.from].name, automaton.modes[t.to].name),
+                barrier: Barrier::Grid(gb),
+                delta,
+            });
+            guards.push(GuardInfo { set: t.guard.clone(), band: one_cell_change(&grid, &t.guard.sample(&grid)) });
+            modes[t.from].switch_aware.push(SwitchBarrier { to: t.to, barrier: idx, guard: k });
+        }
+        let global = automaton.global_cbf.as_ref().map(|e| {
+            barriers.push(NamedBarrier { name: "global".into(), barrier: Barrier::Analytic(e.clone()), delta: 0.0 });
+            barriers.len() - 1
+        });
+        SafetyFilter { automaton, barriers, modes, guards, global, config }
+    }
+
+    pub fn automaton(&self) -> &Automaton {
+        &self.automaton
+    }
+    pub fn barrier_name(&self, index: usize) -> &str {
+        &self.barriers[index].name
+    }
+    pub fn barrier(&self, index: usize) -> &NamedBarrier {
+        &self.barriers[index]
+    }
+    /// Index of mode `q`'s local CBF.
+    pub fn local_barrier(&self, q: usize) -> usize {
+        self.modes[q].local
+    }
+    pub fn has_global(&self) -> bool {
+        self.global.is_some()
+    }
+    /// Bytes held by the grid CBFs.
+    pub fn bytes(&self) -> usize {
+        self.barriers
+            .iter()
+            .map(|b| match &b.barrier {
+                Barrier::Grid(g) => g.bytes(),
+                Barrier::Analytic(_) => 0,
+            })
+            .sum()
+    }
+
+    /// Resolves mode and next-mode names for a query.
+    pub fn resolve(&self, mode: &str, next: Option<&[String]>) -> Result<(usize, Option<Vec<usize>>), FilterError> {
+        let q = self.automaton.mode_index(mode).ok_or_else(|| FilterError::UnknownMode(mode.into()))?;
+        let next = match next {
+            None => None,
+            Some(names) => Some(
+                names
+                    .iter()
+                    .map(|n| {
+                        let to = self.automaton.mode_index(n).ok_or_else(|| FilterError::UnknownMode(n.clone()))?;
+                        if self.modes[q].switch_aware.iter().any(|s| s.to == to) {
+                            Ok(to)
+                        } else {
+                            Err(FilterError::UnknownNext { from: mode.into(), to: n.clone() })
+                        }
+                    })
+                    .collect::<Result<Vec<_>, _>>()?,
+            ),
+        };
+        Ok((q, next))
+    }
+
+    /// Answers a query into `out` (no allocation once `out` has been used for this automaton).
+    pub fn filter(&self, query: &Query, out: &mut FilterOutput) -> Result<(), FilterError> {
+        let aut = &self.automaton;
+        let n = aut.states.len();
+        let m = aut.controls.len();
+        if query.mode >= aut.modes.len() {
+            return Err(FilterError::UnknownMode(format!("#{}", query.mode)));
+        }
+        if query.state.len() != n {
+            return Err(FilterError::Dimension { what: "state", expected: n, found: query.state.len() });
+        }
+        if query.u_nom.len() != m {
+            return Err(FilterError::Dimension { what: "u_nom", expected: m, found: query.u_nom.len() });
+        }
+        if let Some(i) = query.state.iter().position(|v| !v.is_finite()) {
+            return Err(FilterError::NonFinite { what: "state", index: i });
+        }
+        if let Some(i) = query.u_nom.iter().position(|v| !v.is_finite()) {
+            return Err(FilterError::NonFinite { what: "u_nom", index: i });
+        }
+        if m > MAX_CONTROLS {
+            return Err(FilterError::Dimension { what: "controls", expected: MAX_CONTROLS, found: m });
+        }
+        let mode = &aut.modes[query.mode];
+        let mut chosen = [0usize; MAX_CONSTRAINTS];
+        let mut count = 0usize;
+        let mut push = |b: usize, count: &mut usize| -> Result<(), FilterError> {
+            if *count >= MAX_CONSTRAINTS {
+                return Err(FilterError::TooManyConstraints(*count + 1));
+            }
+            if !chosen[..*count].contains(&b) {
+                chosen[*count] = b;
+                *count += 1;
+            }
+            Ok(())
+        };
+        match query.choice {
+            CbfChoice::Local => push(self.modes[query.mode].local, &mut count)?,
+            CbfChoice::Global => push(self.global.ok_or(FilterError::NoGlobalCbf)?, &mut count)?,
+            CbfChoice::SwitchAware => {
+                let mf = &self.modes[query.mode];
+                for s in &mf.switch_aware {
+                    if query.next.map_or(true, |nx| nx.contains(&s.to)) {
+                        push(s.barrier, &mut count)?;
+                        if self.config.guard_lookahead {
+                            let g = &self.guards[s.guard];
+                            if g.set.value(query.state) > -g.band {
+                                push(self.modes[s.to].local, &mut count)?;
+                            }
+                        }
+                    }
+                }
+                if count == 0 {
+                    push(mf.local, &mut count)?;
+                }
+            }
+        }
+        // Dynamics at the state.
+        let mut f = [0f64; MAX_AXES];
+        let mut g = [0f64; MAX_AXES * MAX_CONTROLS];
+        mode.eval(query.state, &mut f[..n], &mut g[..n * m]);
+        let mut a = [0f64; MAX_CONSTRAINTS * MAX_CONTROLS];
+        let mut b = [0f64; MAX_CONSTRAINTS];
+        out.constraints.clear();
+        let mut grad = [0f64; MAX_AXES];
+        for (r, &bi) in chosen[..count].iter().enumerate() {
+            let nb = &self.barriers[bi];
+            let h = nb.barrier.value_grad(query.state, &mut grad[..n])?;
+            let lf: f64 = (0..n).map(|i| grad[i] * f[i]).sum();
+            let mut lg = [0f64; MAX_CONTROLS];
+            for j in 0..m {
+                lg[j] = (0..n).map(|i| grad[i] * g[i * m + j]).sum();
+                a[r * m + j] = lg[j];
+            }
+            b[r] = -(lf + mode.alpha * (h - nb.delta));
+            out.constraints.push(ConstraintReport { barrier: bi, h, lf_h: lf, lg_h: lg, slack: 0.0, delta: nb.delta });
+        }
+        out.u.resize(m, 0.0);
+        let p = BoxQp { u_nom: query.u_nom, lo: &mode.u_min, hi: &mode.u_max, a: &a[..count * m], b: &b[..count] };
+        let sol = qp::solve(&p, &mut out.u).map_err(|e: QpError| FilterError::Solver(e.to_string()))?;
+        out.status = sol.status;
+        out.max_violation = sol.max_violation;
+        for (r, c) in out.constraints.iter_mut().enumerate() {
+            let au: f64 = (0..m).map(|j| a[r * m + j] * out.u[j]).sum();
+            c.slack = au - b[r];
+        }
+        Ok(())
+    }
+}
+
+/// Nodes within `cells` lattice steps (Chebyshev) of a sign change of `values`.
+pub fn near_zero_level(grid: &crate::grid::Grid, values: &[f32], cells: usize) -> Vec<bool> {
+    let n = grid.ndim();
+    let shape = grid.shape();
+    let strides = grid.strides();
+    let mut mask = vec![false; values.len()];
+    let mut idx = [0usize; MAX_AXES];
+    for node in 0..values.len() {
+        grid.unravel(node, &mut idx[..n]);
+        let inside = values[node] >= 0.0;
+        for i in 0..n {
+            if idx[i] + 1 < shape[i] && (values[node + strides[i]] >= 0.0) != inside {
+                mask[node] = true;
+                mask[node + strides[i]] = true;
+            }
+        }
+    }
+    // Dilate axis by axis (separable Chebyshev dilation).
+    for i in 0..n {
+        let src = mask.clone();
+        for node in 0..values.len() {
+            if !src[node] {
+                continue;
+            }
+            grid.unravel(node, &mut idx[..n]);
+            let lo = idx[i].saturating_sub(cells);
+            let hi = (idx[i] + cells).min(shape[i] - 1);
+            let base = node - idx[i] * strides[i];
+            for k in lo..=hi {
+                mask[base + k * strides[i]] = true;
+            }
+        }
+    }
+    mask
+}
+
+/// The change of a sampled function across one cell near its zero level: the sum over axes of the
+/// largest difference between neighbouring nodes within two cells of the zero level.
+fn one_cell_change(grid: &crate::grid::Grid, values: &[f32]) -> f64 {
+    let n = grid.ndim();
+    let band = near_zero_level(grid, values, 2);
+    let mut idx = [0usize; MAX_AXES];
+    let mut max_diff = [0f64; MAX_AXES];
+    for node in 0..values.len() {
+        if !band[node] {
+            continue;
+        }
+        grid.unravel(node, &mut idx[..n]);
+        for i in 0..n {
+            if idx[i] + 1 < grid.shape()[i] {
+                let d = (values[node + grid.strides()[i]] - values[node]).abs() as f64;
+                max_diff[i] = max_diff[i].max(d);
+            }
+        }
+    }
+    max_diff[..n].iter().sum()
+}

@@ -1,0 +1,531 @@
+//! The persistent job queue's workers: claim a queued synthesis, run it off the async runtime,
+//! report progress, store the result (CONTRACT section 4).
+//!
+//! Owns: the worker pool (claiming from the store, waking on new work, a reaper that re-queues jobs
+//! whose process died), `execute` (one job from claim to its final status, shared with
+//! `hycbf synth`), cancellation tokens, and the isolation of a synthesis: it runs on its own thread
+//! under `catch_unwind`, on a rayon pool whose threads run at a lower priority than the HTTP
+//! runtime, so a panicking or heavy job never takes the service down or starves `/filter`.
+//! It must not speak HTTP, and it never holds a database transaction while computing.
+
+use std::collections::HashMap;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use tokio::sync::{watch, Notify};
+use tokio::task::JoinHandle;
+
+use crate::spec::Automaton;
+use crate::store::{encode_synthesis, ClaimedJob, EncodedSynthesis, Store, StoreError};
+use crate::synthesis::{synthesize, Synthesis, SynthesisError, SynthesisProgress};
+
+/// The synthesis a worker runs; the real one is `synthesize`, tests substitute their own.
+pub type Synthesizer = Arc<
+    dyn Fn(&Automaton, &(dyn Fn(&SynthesisProgress) + Sync), &AtomicBool) -> Result<Synthesis, SynthesisError>
+        + Send
+        + Sync,
+>;
+
+/// The real synthesis (Algorithm 1).
+pub fn default_synthesizer() -> Synthesizer {
+    Arc::new(|aut, progress, cancel| synthesize(aut, progress, cancel))
+}
+
+/// Why a job was asked to stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum CancelReason {
+    /// `DELETE /v1/jobs/{id}`: the job ends `cancelled`.
+    User = 1,
+    /// The process is shutting down: the job goes back to `queued` and resumes later.
+    Shutdown = 2,
+    /// The automaton was deleted, or another worker owns the job now: nothing is written.
+    Gone = 3,
+}
+
+/// A cancellation flag the solver polls, with the reason of the first request.
+#[derive(Debug, Default)]
+pub struct CancelToken {
+    flag: AtomicBool,
+    reason: AtomicU8,
+}
+
+impl CancelToken {
+    pub fn new() -> Arc<CancelToken> {
+        Arc::new(CancelToken::default())
+    }
+
+    /// Asks the job to stop; the first reason given sticks.
+    pub fn cancel(&self, reason: CancelReason) {
+        let _ = self.reason.compare_exchange(0, reason as u8, Ordering::SeqCst, Ordering::SeqCst);
+        self.flag.store(true, Ordering::SeqCst);
+    }
+
+    pub fn flag(&self) -> &AtomicBool {
+        &self.flag
+    }
+
+    pub fn reason(&self) -> Option<CancelReason> {
+        match self.reason.load(Ordering::SeqCst) {
+            1 => Some(CancelReason::User),
+            2 => Some(CancelReason::Shutdown),
+            3 => Some(CancelReason::Gone),
+            _ => None,
+        }
+    }
+}
+
+/// How a job ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum JobOutcome {
+    Succeeded,
+    Failed(String),
+    Cancelled,
+    /// Interrupted by a shutdown and queued again.
+    Requeued,
+    /// The job's row went away or changed hands; nothing was written.
+    Gone,
+}
+
+impl JobOutcome {
+    pub fn label(&self) -> &'static str {
+        match self {
+            JobOutcome::Succeeded => "succeeded",
+            JobOutcome::Failed(_) => "failed",
+            JobOutcome::Cancelled => "cancelled",
+            JobOutcome::Requeued => "requeued",
+            JobOutcome::Gone => "gone",
+        }
+    }
+}
+
+/// Settings of the worker pool.
+#[derive(Clone)]
+pub struct JobConfig {
+    /// Jobs run at the same time.
+    pub workers: usize,
+    /// Threads of the solver pool shared by the workers.
+    pub solver_threads: usize,
+    /// Nice value added to the solver threads (0 keeps the process's priority).
+    pub solver_nice: i32,
+    pub synthesizer: Synthesizer,
+    /// How often a running job writes its progress and heartbeat (and looks for a cancel request).
+    pub heartbeat: Duration,
+    /// A running job whose heartbeat is older than this belongs to a dead process.
+    pub stale_after: Duration,
+    /// How often idle workers look for work queued by other processes, and the reaper runs.
+    pub poll: Duration,
+    /// A job interrupted this many times is failed instead of re-queued.
+    pub max_attempts: i64,
+}
+
+impl std::fmt::Debug for JobConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("JobConfig")
+            .field("workers", &self.workers)
+            .field("solver_threads", &self.solver_threads)
+            .field("solver_nice", &self.solver_nice)
+            .field("heartbeat", &self.heartbeat)
+            .field("stale_after", &self.stale_after)
+            .field("poll", &self.poll)
+            .field("max_attempts", &self.max_attempts)
+            .finish()
+    }
+}
+
+/// The number of cores, as the operating system reports it.
+pub fn available_cores() -> usize {
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+}
+
+impl Default for JobConfig {
+    fn default() -> Self {
+        let cores = available_cores();
+        JobConfig {
+            workers: cores.saturating_sub(1).max(1),
+            solver_threads: cores,
+            solver_nice: 10,
+            synthesizer: default_synthesizer(),
+            heartbeat: Duration::from_secs(1),
+            stale_after: Duration::from_secs(5),
+            poll: Duration::from_secs(1),
+            max_attempts: 5,
+        }
+    }
+}
+
+/// Counters the metrics endpoint exports.
+#[derive(Debug, Default)]
+pub struct JobCounters {
+    pub succeeded: AtomicU64,
+    pub failed: AtomicU64,
+    pub cancelled: AtomicU64,
+    pub requeued: AtomicU64,
+    pub reclaimed: AtomicU64,
+}
+
+impl JobCounters {
+    fn count(&self, outcome: &JobOutcome) {
+        let c = match outcome {
+            JobOutcome::Succeeded => &self.succeeded,
+            JobOutcome::Failed(_) => &self.failed,
+            JobOutcome::Cancelled => &self.cancelled,
+            JobOutcome::Requeued => &self.requeued,
+            JobOutcome::Gone => return,
+        };
+        c.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+struct PoolShared {
+    store: Store,
+    config: JobConfig,
+    solver_pool: Option<Arc<rayon::ThreadPool>>,
+    wake: Notify,
+    stopping: watch::Sender<bool>,
+    running: Mutex<HashMap<String, Arc<CancelToken>>>,
+    counters: JobCounters,
+}
+
+/// The worker pool of one server process.
+pub struct JobPool {
+    shared: Arc<PoolShared>,
+    tasks: Mutex<Vec<JoinHandle<()>>>,
+}
+
+impl JobPool {
+    /// Starts the workers and the reaper on the current tokio runtime.
+    pub fn start(store: Store, config: JobConfig) -> JobPool {
+        let solver_pool = build_solver_pool(config.solver_threads, config.solver_nice);
+        let (stopping, _) = watch::channel(false);
+        let shared = Arc::new(PoolShared {
+            store,
+            config,
+            solver_pool,
+            wake: Notify::new(),
+            stopping,
+            running: Mutex::new(HashMap::new()),
+            counters: JobCounters::default(),
+        });
+        let mut tasks = Vec::new();
+        for w in 0..shared.config.workers {
+            tasks.push(tokio::spawn(worker_loop(shared.clone(), w)));
+        }
+        tasks.push(tokio::spawn(reaper_loop(shared.clone())));
+        JobPool { shared, tasks: Mutex::new(tasks) }
+    }
+
+    /// Wakes an idle worker: a job was queued.
+    pub fn notify(&self) {
+        self.shared.wake.notify_one();
+    }
+
+    /// Signals the job's token if it runs in this process; false otherwise.
+    pub fn cancel(&self, job_id: &str, reason: CancelReason) -> bool {
+        let running = self.shared.running.lock().unwrap_or_else(|e| e.into_inner());
+        match running.get(job_id) {
+            Some(t) => {
+                t.cancel(reason);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Jobs running in this process.
+    pub fn running_here(&self) -> usize {
+        self.shared.running.lock().unwrap_or_else(|e| e.into_inner()).len()
+    }
+
+    pub fn counters(&self) -> &JobCounters {
+        &self.shared.counters
+    }
+
+    pub fn workers(&self) -> usize {
+        self.shared.config.workers
+    }
+
+    /// Stops claiming and asks running solves to stop at their next step; they go back to the queue.
+    pub fn begin_shutdown(&self) {
+        self.shared.stopping.send_replace(true);
+        self.shared.wake.notify_waiters();
+        let running = self.shared.running.lock().unwrap_or_else(|e| e.into_inner());
+        for t in running.values() {
+            t.cancel(CancelReason::Shutdown);
+        }
+    }
+
+    /// `begin_shutdown`, then waits (at most `timeout`) for the workers to put their jobs back.
+    pub async fn shutdown(&self, timeout: Duration) {
+        self.begin_shutdown();
+        let tasks: Vec<JoinHandle<()>> = std::mem::take(&mut *self.tasks.lock().unwrap_or_else(|e| e.into_inner()));
+        let all = async {
+            for t in tasks {
+                let _ = t.await;
+            }
+        };
+        if tokio::time::timeout(timeout, all).await.is_err() {
+            tracing::warn!(?timeout, "workers did not stop in time; their jobs will be reclaimed after a restart");
+        }
+    }
+}
+
+fn build_solver_pool(threads: usize, nice: i32) -> Option<Arc<rayon::ThreadPool>> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .thread_name(|i| format!("hycbf-solver-{i}"))
+        .start_handler(move |_| lower_thread_priority(nice))
+        .build();
+    match pool {
+        Ok(p) => Some(Arc::new(p)),
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot build the solver thread pool; jobs use the global pool");
+            None
+        }
+    }
+}
+
+/// Raises the calling thread's nice value (Linux: nice values are per thread).
+fn lower_thread_priority(nice: i32) {
+    if nice <= 0 {
+        return;
+    }
+    #[cfg(target_os = "linux")]
+    // SAFETY: gettid and setpriority have no memory-safety preconditions.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, nice);
+    }
+}
+
+async fn worker_loop(shared: Arc<PoolShared>, worker: usize) {
+    let mut stopping = shared.stopping.subscribe();
+    loop {
+        if *stopping.borrow() {
+            break;
+        }
+        match shared.store.claim_next().await {
+            Ok(Some(job)) => {
+                let token = CancelToken::new();
+                shared.running.lock().unwrap_or_else(|e| e.into_inner()).insert(job.id.clone(), token.clone());
+                if *stopping.borrow() {
+                    token.cancel(CancelReason::Shutdown);
+                }
+                tracing::info!(worker, job_id = %job.id, automaton_id = %job.automaton_id, attempt = job.attempts, "job started");
+                let result = execute(
+                    &shared.store,
+                    &job,
+                    token,
+                    &shared.config.synthesizer,
+                    shared.solver_pool.clone(),
+                    shared.config.heartbeat,
+                    None,
+                )
+                .await;
+                shared.running.lock().unwrap_or_else(|e| e.into_inner()).remove(&job.id);
+                match result {
+                    Ok(outcome) => {
+                        shared.counters.count(&outcome);
+                        match &outcome {
+                            JobOutcome::Failed(msg) => {
+                                tracing::warn!(worker, job_id = %job.id, error = %msg, "job failed")
+                            }
+                            o => tracing::info!(worker, job_id = %job.id, outcome = o.label(), "job ended"),
+                        }
+                    }
+                    Err(e) => {
+                        tracing::error!(worker, job_id = %job.id, error = %e, "cannot record the job's result");
+                        tokio::time::sleep(shared.config.poll).await;
+                    }
+                }
+            }
+            Ok(None) => {
+                tokio::select! {
+                    _ = shared.wake.notified() => {}
+                    _ = tokio::time::sleep(shared.config.poll) => {}
+                    _ = stopping.changed() => {}
+                }
+            }
+            Err(e) => {
+                tracing::error!(worker, error = %e, "cannot claim a job");
+                tokio::select! {
+                    _ = tokio::time::sleep(shared.config.poll) => {}
+                    _ = stopping.changed() => {}
+                }
+            }
+        }
+    }
+}
+
+async fn reaper_loop(shared: Arc<PoolShared>) {
+    let mut stopping = shared.stopping.subscribe();
+    loop {
+        let live: Vec<String> = shared.running.lock().unwrap_or_else(|e| e.into_inner()).keys().cloned().collect();
+        let stale_ms = shared.config.stale_after.as_millis() as i64;
+        match shared.store.reclaim_stale(stale_ms, shared.config.max_attempts, &live).await {
+            Ok(found) => {
+                for r in &found {
+                    shared.counters.reclaimed.fetch_add(1, Ordering::Relaxed);
+                    if r.requeued {
+                        tracing::info!(job_id = %r.job_id, "job left running by a stopped process: queued again");
+                    } else {
+                        tracing::warn!(job_id = %r.job_id, "job interrupted too often: failed");
+                    }
+                }
+                if found.iter().any(|r| r.requeued) {
+                    shared.wake.notify_one();
+                }
+            }
+            Err(e) => tracing::error!(error = %e, "cannot look for abandoned jobs"),
+        }
+        tokio::select! {
+            _ = tokio::time::sleep(shared.config.poll) => {}
+            _ = stopping.changed() => {}
+        }
+        if *stopping.borrow() {
+            break;
+        }
+    }
+}
+
+/// Observes progress in the process that runs the job (the command line's progress bar).
+pub type ProgressObserver = Arc<dyn Fn(&SynthesisProgress) + Send + Sync>;
+
+type ThreadResult = std::thread::Result<Result<EncodedSynthesis, SynthesisError>>;
+
+/// Runs one claimed job to its end: loads and validates its spec, synthesises on a dedicated
+/// thread (inside `solver_pool` when given), writes progress and heartbeat every `heartbeat`,
+/// honours cancel requests, and records the outcome. Errors are the store's only.
+pub async fn execute(
+    store: &Store,
+    job: &ClaimedJob,
+    cancel: Arc<CancelToken>,
+    synthesizer: &Synthesizer,
+    solver_pool: Option<Arc<rayon::ThreadPool>>,
+    heartbeat: Duration,
+    observer: Option<ProgressObserver>,
+) -> Result<JobOutcome, StoreError> {
+    let Some(record) = store.automaton(&job.automaton_id).await? else {
+        return Ok(JobOutcome::Gone);
+    };
+    let aut = match Automaton::from_json(record.spec.as_bytes()) {
+        Ok(a) => a,
+        Err(e) => {
+            let msg = format!("the stored spec does not validate any more: {e}");
+            store.finish_failed(job, &msg).await?;
+            return Ok(JobOutcome::Failed(msg));
+        }
+    };
+
+    let latest: Arc<Mutex<Option<SynthesisProgress>>> = Arc::new(Mutex::new(None));
+    let (tx, mut rx) = tokio::sync::oneshot::channel::<ThreadResult>();
+    {
+        let latest = latest.clone();
+        let cancel = cancel.clone();
+        let synthesizer = synthesizer.clone();
+        let spawned = std::thread::Builder::new().name(format!("hycbf-job-{}", job.id)).spawn(move || {
+            let on_progress = |p: &SynthesisProgress| {
+                if let Some(obs) = &observer {
+                    obs(p);
+                }
+                *latest.lock().unwrap_or_else(|e| e.into_inner()) = Some(p.clone());
+            };
+            let run = || -> Result<EncodedSynthesis, SynthesisError> {
+                let synthesis = synthesizer(&aut, &on_progress, cancel.flag())?;
+                Ok(encode_synthesis(&aut, &synthesis))
+            };
+            let result = catch_unwind(AssertUnwindSafe(|| match &solver_pool {
+                Some(pool) => pool.install(run),
+                None => run(),
+            }));
+            let _ = tx.send(result);
+        });
+        if let Err(e) = spawned {
+            let msg = format!("cannot start the job's thread: {e}");
+            store.finish_failed(job, &msg).await?;
+            return Ok(JobOutcome::Failed(msg));
+        }
+    }
+
+    let mut tick = tokio::time::interval(heartbeat);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    tick.tick().await;
+    let result = loop {
+        tokio::select! {
+            r = &mut rx => break r,
+            _ = tick.tick() => {
+                let p = latest.lock().unwrap_or_else(|e| e.into_inner()).take();
+                match store.record_progress(job, p.as_ref()).await {
+                    Ok(Some(true)) => cancel.cancel(CancelReason::User),
+                    Ok(Some(false)) => {}
+                    Ok(None) => cancel.cancel(CancelReason::Gone),
+                    Err(e) => tracing::warn!(job_id = %job.id, error = %e, "cannot record progress"),
+                }
+            }
+        }
+    };
+
+    let outcome = match result {
+        Ok(Ok(Ok(encoded))) => {
+            if store.finish_success(job, &encoded).await? {
+                JobOutcome::Succeeded
+            } else {
+                JobOutcome::Gone
+            }
+        }
+        Ok(Ok(Err(SynthesisError::Cancelled))) => match cancel.reason() {
+            Some(CancelReason::Shutdown) => {
+                if store.requeue(job).await? {
+                    JobOutcome::Requeued
+                } else {
+                    JobOutcome::Gone
+                }
+            }
+            Some(CancelReason::Gone) => JobOutcome::Gone,
+            Some(CancelReason::User) | None => {
+                if store.finish_cancelled(job).await? {
+                    JobOutcome::Cancelled
+                } else {
+                    JobOutcome::Gone
+                }
+            }
+        },
+        Ok(Ok(Err(e))) => {
+            let msg = format!("the synthesis failed: {e}");
+            if store.finish_failed(job, &msg).await? {
+                JobOutcome::Failed(msg)
+            } else {
+                JobOutcome::Gone
+            }
+        }
+        Ok(Err(panic)) => {
+            let msg = format!("the synthesis panicked: {}", panic_message(&panic));
+            if store.finish_failed(job, &msg).await? {
+                JobOutcome::Failed(msg)
+            } else {
+                JobOutcome::Gone
+            }
+        }
+        Err(_) => {
+            let msg = "the job's thread ended without a result".to_string();
+            if store.finish_failed(job, &msg).await? {
+                JobOutcome::Failed(msg)
+            } else {
+                JobOutcome::Gone
+            }
+        }
+    };
+    Ok(outcome)
+}
+
+fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {
+    if let Some(s) = panic.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = panic.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "a panic without a message".to_string()
+    }
+}

@@ -1,0 +1,316 @@
+//! The Hamilton-Jacobi level-set solver: the backward control barrier-value function (CBVF) of
+//! MATH.md on a lattice.
+//!
+//! Owns: `solve`, which integrates `dB/dt = -H(x, grad B)` from `B(x, 0) = initial` to
+//! `t = -horizon` with the control maximising,
+//! `H(x, p) = p·f(x) + sum_j max((p·g_j(x)) u_min_j, (p·g_j(x)) u_max_j)`, applying
+//! `B <- min(B, target)` after every full Runge-Kutta step, and stopping early on convergence if
+//! asked. The numerics follow hj_reachability 0.7.0: one-sided upwind/ENO2/WENO3/WENO5
+//! derivatives (`derivatives`), the Lax-Friedrichs Hamiltonian with pointwise dissipation
+//! (`hamiltonian`), TVD-RK1/2/3 with a constant CFL time step (`time`), extrapolating or periodic
+//! boundaries (`lines`) and the near-zero-level convergence rule (`convergence`).
+//! It must not know about specs, modes, expressions, storage or HTTP: dynamics come in through the
+//! `ControlAffine` trait, values as flat C-order `f32` slices.
+//!
+//! Time in `Progress` and `SolveReport` is backward time elapsed, in seconds (`0..=horizon`): the
+//! values returned are `B(x, -time_reached)`.
+
+mod convergence;
+mod derivatives;
+mod hamiltonian;
+mod lanes;
+mod lines;
+mod time;
+
+use std::time::Instant;
+
+use thiserror::Error;
+
+use crate::grid::Grid;
+use derivatives::{Eno2, Scheme, Upwind1, Weno3, Weno5};
+use hamiltonian::Hamiltonian;
+use lines::Lines;
+use time::Stepper;
+
+/// The accuracy ladder of the level-set toolboxes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Accuracy {
+    /// First-order upwind differences, forward Euler.
+    Low,
+    /// ENO2 differences, TVD-RK2.
+    Medium,
+    /// WENO3 differences, TVD-RK3.
+    High,
+    /// WENO5 differences, TVD-RK3.
+    VeryHigh,
+}
+
+impl Accuracy {
+    /// Euler stages per time step.
+    pub fn rk_stages(self) -> usize {
+        match self {
+            Accuracy::Low => 1,
+            Accuracy::Medium => 2,
+            Accuracy::High | Accuracy::VeryHigh => 3,
+        }
+    }
+
+    /// The scheme in words, e.g. `"ENO2 + TVD-RK2"`.
+    pub fn scheme(self) -> &'static str {
+        match self {
+            Accuracy::Low => "upwind1 + TVD-RK1",
+            Accuracy::Medium => "ENO2 + TVD-RK2",
+            Accuracy::High => "WENO3 + TVD-RK3",
+            Accuracy::VeryHigh => "WENO5 + TVD-RK3",
+        }
+    }
+}
+
+/// Control-affine dynamics `x' = f(x) + g(x) u` with a box of admissible controls.
+pub trait ControlAffine: Sync {
+    fn n_states(&self) -> usize;
+    fn n_controls(&self) -> usize;
+    /// f (n) and g (n rows of m, row-major) at state x.
+    fn eval(&self, x: &[f64], f: &mut [f64], g: &mut [f64]);
+    fn u_min(&self) -> &[f64];
+    fn u_max(&self) -> &[f64];
+}
+
+/// Settings of one solve.
+#[derive(Clone, Debug)]
+pub struct SolverConfig {
+    pub accuracy: Accuracy,
+    /// CFL number, in `(0, 1]`.
+    pub cfl: f64,
+    /// Backward time to integrate, seconds, `> 0`.
+    pub horizon: f64,
+    /// Convergence threshold on the largest change of B near its zero level over one second.
+    pub tolerance: f64,
+    /// Stop as soon as the convergence rule holds instead of integrating to the horizon.
+    pub stop_on_convergence: bool,
+}
+
+/// Reported after every time step.
+#[derive(Clone, Debug)]
+pub struct Progress {
+    /// `time / horizon`.
+    pub fraction: f64,
+    /// Time steps done.
+    pub step: usize,
+    /// Backward time reached, seconds.
+    pub time: f64,
+    /// The residual of the latest convergence check (none before the first second).
+    pub residual: Option<f64>,
+}
+
+/// Why a solve stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StopReason {
+    Converged,
+    HorizonReached,
+}
+
+/// What a finished solve reports.
+#[derive(Clone, Debug)]
+pub struct SolveReport {
+    pub stop: StopReason,
+    /// Time steps taken.
+    pub steps: usize,
+    /// Euler stages per step.
+    pub rk_stages: usize,
+    /// Backward time reached, seconds.
+    pub time_reached: f64,
+    /// The (constant) full time step.
+    pub dt: f64,
+    /// Largest change of B within two cells of its zero level over the last checked second.
+    pub residual: Option<f64>,
+    /// Grid points whose sign changed over the last checked second.
+    pub sign_changes_last_second: Option<usize>,
+    /// Wall time of the solve, setup included.
+    pub seconds: f64,
+}
+
+/// Why a solve could not run or did not finish.
+#[derive(Debug, Error)]
+pub enum SolveError {
+    #[error(
+        "the dynamics' {what} is not finite (or too large for f32) at grid point {point} (flat C-order index); \
+         check the expressions for divisions by zero or overflow on the grid"
+    )]
+    NonFiniteDynamics { point: usize, what: &'static str },
+    #[error("the {which} values are not finite at grid point {point} (flat C-order index)")]
+    NonFiniteValue { point: usize, which: &'static str },
+    #[error("{what} has {found} entries but {expected} are needed")]
+    Shape { what: &'static str, expected: usize, found: usize },
+    #[error("invalid solver settings: {0}")]
+    Config(String),
+    #[error("the solve was cancelled")]
+    Cancelled,
+}
+
+/// Backward CBVF computation of MATH.md: start from `initial`, dB/dt = -H(x, grad B) with the
+/// control MAXIMISING, after every full RK step B <- min(B, target). Integrate to t = -horizon or
+/// stop at convergence.
+///
+/// `on_progress` is called before the first step and after every step; returning `false` cancels
+/// the solve, which then returns `Err(SolveError::Cancelled)`.
+pub fn solve(
+    grid: &Grid,
+    dynamics: &dyn ControlAffine,
+    initial: &[f32],
+    target: &[f32],
+    cfg: &SolverConfig,
+    on_progress: &mut dyn FnMut(&Progress) -> bool,
+) -> Result<(Vec<f32>, SolveReport), SolveError> {
+    let started = Instant::now();
+    check_inputs(grid, dynamics, initial, target, cfg)?;
+    let ham = Hamiltonian::build(grid, dynamics)?;
+    let dt = if ham.max_speed > 0.0 { cfg.cfl / ham.max_speed } else { cfg.horizon };
+    if !(dt > 0.0) || !dt.is_finite() {
+        return Err(SolveError::Config(format!("the time step {dt} s is not usable; rescale the states")));
+    }
+    let stepper = Stepper::new(Lines::new(grid), ham, &grid.spacings(), cfg.accuracy.rk_stages());
+    let run = Run { lines: Lines::new(grid), dt, cfg, started };
+    match cfg.accuracy {
+        Accuracy::Low => run.integrate::<Upwind1>(stepper, initial, target, on_progress),
+        Accuracy::Medium => run.integrate::<Eno2>(stepper, initial, target, on_progress),
+        Accuracy::High => run.integrate::<Weno3>(stepper, initial, target, on_progress),
+        Accuracy::VeryHigh => run.integrate::<Weno5>(stepper, initial, target, on_progress),
+    }
+}
+
+/// Refuses inputs the solver cannot work with, before anything is allocated.
+fn check_inputs(
+    grid: &Grid,
+    dynamics: &dyn ControlAffine,
+    initial: &[f32],
+    target: &[f32],
+    cfg: &SolverConfig,
+) -> Result<(), SolveError> {
+    let shape = |what, expected: usize, found: usize| {
+        if expected == found {
+            Ok(())
+        } else {
+            Err(SolveError::Shape { what, expected, found })
+        }
+    };
+    shape("the dynamics' state vector", grid.ndim(), dynamics.n_states())?;
+    shape("the initial value grid", grid.len(), initial.len())?;
+    shape("the target value grid", grid.len(), target.len())?;
+    let m = dynamics.n_controls();
+    shape("u_min", m, dynamics.u_min().len())?;
+    shape("u_max", m, dynamics.u_max().len())?;
+    for (j, (&lo, &hi)) in dynamics.u_min().iter().zip(dynamics.u_max()).enumerate() {
+        if !lo.is_finite() || !hi.is_finite() || lo > hi {
+            return Err(SolveError::Config(format!(
+                "control {j} needs finite bounds with u_min <= u_max, got [{lo}, {hi}]"
+            )));
+        }
+    }
+    if !(cfg.cfl > 0.0 && cfg.cfl <= 1.0) {
+        return Err(SolveError::Config(format!("cfl must be in (0, 1], got {}", cfg.cfl)));
+    }
+    if !(cfg.horizon > 0.0 && cfg.horizon.is_finite()) {
+        return Err(SolveError::Config(format!("horizon must be a positive number of seconds, got {}", cfg.horizon)));
+    }
+    if !(cfg.tolerance >= 0.0 && cfg.tolerance.is_finite()) {
+        return Err(SolveError::Config(format!("tolerance must be a finite number >= 0, got {}", cfg.tolerance)));
+    }
+    for (values, which) in [(initial, "initial"), (target, "target")] {
+        if let Some(point) = first_non_finite(values) {
+            return Err(SolveError::NonFiniteValue { point, which });
+        }
+    }
+    Ok(())
+}
+
+fn first_non_finite(values: &[f32]) -> Option<usize> {
+    use rayon::prelude::*;
+    values.par_iter().position_first(|v| !v.is_finite())
+}
+
+/// The fixed parts of one integration.
+struct Run<'a> {
+    lines: Lines,
+    dt: f64,
+    cfg: &'a SolverConfig,
+    started: Instant,
+}
+
+impl Run<'_> {
+    fn integrate<S: Scheme>(
+        &self,
+        mut stepper: Stepper,
+        initial: &[f32],
+        target: &[f32],
+        on_progress: &mut dyn FnMut(&Progress) -> bool,
+    ) -> Result<(Vec<f32>, SolveReport), SolveError> {
+        let horizon = self.cfg.horizon;
+        let len = initial.len();
+        // The stepper reads whole SIMD widths past the end of a line: every array it reads carries
+        // `TAIL` spare values.
+        let mut values = padded(initial);
+        let mut monitor = convergence::Monitor::new(initial);
+        let mut time = 0.0f64;
+        let mut steps = 0usize;
+        let mut next_check = 1.0f64;
+        let mut last: Option<convergence::Check> = None;
+        let mut stop = StopReason::HorizonReached;
+        let progress = |time: f64, steps: usize, last: Option<convergence::Check>| Progress {
+            fraction: (time / horizon).min(1.0),
+            step: steps,
+            time,
+            residual: last.map(|c| c.residual),
+        };
+        if !on_progress(&progress(time, steps, last)) {
+            return Err(SolveError::Cancelled);
+        }
+        while time < horizon {
+            let remaining = horizon - time;
+            // The last step lands exactly on the horizon; a sliver shorter than a millionth of a
+            // step is folded into the step before it.
+            let h = if remaining <= self.dt * (1.0 + 1e-6) { remaining } else { self.dt };
+            stepper.step::<S>(&mut values, h as f32, target);
+            steps += 1;
+            time = if h == remaining { horizon } else { time + h };
+            let mut converged = false;
+            if time >= next_check - 1e-9 * self.dt {
+                let check = monitor
+                    .check(&self.lines, &values[..len])
+                    .map_err(|point| SolveError::NonFiniteValue { point, which: "computed" })?;
+                converged = check.sign_changes == 0 && check.residual < self.cfg.tolerance;
+                last = Some(check);
+                while next_check <= time + 1e-9 * self.dt {
+                    next_check += 1.0;
+                }
+            }
+            if !on_progress(&progress(time, steps, last)) {
+                return Err(SolveError::Cancelled);
+            }
+            if converged && self.cfg.stop_on_convergence {
+                stop = StopReason::Converged;
+                break;
+            }
+        }
+        let report = SolveReport {
+            stop,
+            steps,
+            rk_stages: stepper.stages(),
+            time_reached: time,
+            dt: self.dt,
+            residual: last.map(|c| c.residual),
+            sign_changes_last_second: last.map(|c| c.sign_changes),
+            seconds: self.started.elapsed().as_secs_f64(),
+        };
+        values.truncate(len);
+        Ok((values, report))
+    }
+}
+
+/// A copy of `values` followed by `TAIL` zeros.
+fn padded(values: &[f32]) -> Vec<f32> {
+    let mut v = Vec::with_capacity(values.len() + lines::TAIL);
+    v.extend_from_slice(values);
+    v.resize(values.len() + lines::TAIL, 0.0);
+    v
+}

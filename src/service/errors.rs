@@ -1,0 +1,177 @@
+//! The HTTP layer's one error type and its mapping to status codes and the error body
+//! `{"error": {"code", "message", "path"?, "kind"?}}` (CONTRACT section 3).
+//!
+//! User errors become 4xx with a message the user can act on; database and internal errors
+//! become 500s whose details go to the log, not to the client. A corrupt grid is the exception:
+//! its 500 says so (`corrupt_grid`), since the operator must act on it.
+
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+
+use crate::spec::SpecError;
+use crate::store::{JobStatus, StoreError};
+use crate::wire::WireError;
+
+#[derive(Debug)]
+pub enum ApiError {
+    /// A request-level error from the wire layer (filter, batch, simulate).
+    Wire(WireError),
+    /// A spec that does not validate: 422 `invalid_spec`, or 400 when it is not JSON at all.
+    InvalidSpec(SpecError),
+    /// 404 for an id or name that does not exist.
+    NotFound(String),
+    /// 404 for a path no route serves.
+    NoRoute(String),
+    /// 405 for a method a route does not serve.
+    MethodNotAllowed(String),
+    /// 409: the automaton's synthesis has not succeeded (yet).
+    NotReady { id: String, status: Option<JobStatus>, error: Option<String> },
+    /// 409 with a code: an operation that conflicts with the resource's state.
+    Conflict { code: &'static str, message: String },
+    /// 413: the body exceeds the configured limit.
+    TooLarge { limit: usize },
+    /// 415: the body is not declared as JSON.
+    UnsupportedMediaType { found: Option<String> },
+    /// 400 with a code and message: a query string or body that cannot be read.
+    BadRequest { code: &'static str, message: String, path: Option<String> },
+    /// 503 while the server shuts down.
+    ShuttingDown,
+    /// A store error: a corrupt grid is reported, anything else is logged and hidden.
+    Store(StoreError),
+    /// A failure of ours: logged, reported as a generic 500.
+    Internal(String),
+}
+
+impl From<StoreError> for ApiError {
+    fn from(e: StoreError) -> Self {
+        ApiError::Store(e)
+    }
+}
+
+impl From<WireError> for ApiError {
+    fn from(e: WireError) -> Self {
+        ApiError::Wire(e)
+    }
+}
+
+#[derive(Serialize)]
+struct ErrorBody<'a> {
+    error: ErrorDetail<'a>,
+}
+
+#[derive(Serialize)]
+struct ErrorDetail<'a> {
+    code: &'a str,
+    message: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    path: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    kind: Option<serde_json::Value>,
+}
+
+/// The status code of a wire error code.
+pub fn wire_status(code: &str) -> StatusCode {
+    match code {
+        "malformed_json" => StatusCode::BAD_REQUEST,
+        "batch_too_large" => StatusCode::PAYLOAD_TOO_LARGE,
+        "solver_failed" => StatusCode::INTERNAL_SERVER_ERROR,
+        _ => StatusCode::UNPROCESSABLE_ENTITY,
+    }
+}
+
+impl ApiError {
+    /// The status, code, message, path and kind this error answers with.
+    fn parts(self) -> (StatusCode, String, String, Option<String>, Option<serde_json::Value>) {
+        use ApiError as E;
+        match self {
+            E::Wire(w) => (wire_status(w.code), w.code.to_string(), w.message, w.path, None),
+            E::InvalidSpec(e) => {
+                let kind = serde_json::to_value(e.kind).ok();
+                let malformed = e.kind == crate::spec::SpecErrorKind::MalformedJson;
+                let (status, code) = if malformed {
+                    (StatusCode::BAD_REQUEST, "malformed_json")
+                } else {
+                    (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec")
+                };
+                (status, code.to_string(), e.message, Some(e.path), kind)
+            }
+            E::NotFound(m) => (StatusCode::NOT_FOUND, "not_found".into(), m, None, None),
+            E::NoRoute(m) => (StatusCode::NOT_FOUND, "no_route".into(), m, None, None),
+            E::MethodNotAllowed(m) => (StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed".into(), m, None, None),
+            E::NotReady { id, status, error } => {
+                let message = match (status, error) {
+                    (Some(JobStatus::Failed), Some(err)) => {
+                        format!("the synthesis of automaton {id} failed ({err}); POST the spec again to retry")
+                    }
+                    (Some(JobStatus::Cancelled), _) => {
+                        format!("the synthesis of automaton {id} was cancelled; POST the spec again to restart it")
+                    }
+                    (Some(s), _) => format!(
+                        "the synthesis of automaton {id} has not succeeded yet (job {s}); poll GET /v1/automata/{id}"
+                    ),
+                    (None, _) => format!("automaton {id} has no synthesis job"),
+                };
+                (StatusCode::CONFLICT, "not_ready".into(), message, None, None)
+            }
+            E::Conflict { code, message } => (StatusCode::CONFLICT, code.into(), message, None, None),
+            E::TooLarge { limit } => (
+                StatusCode::PAYLOAD_TOO_LARGE,
+                "payload_too_large".into(),
+                format!("the request body is larger than this server's limit of {limit} bytes"),
+                None,
+                None,
+            ),
+            E::UnsupportedMediaType { found } => (
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                "unsupported_media_type".into(),
+                match found {
+                    Some(ct) => format!("the body must be JSON (Content-Type: application/json), not `{ct}`"),
+                    None => "the body must be JSON: send the header Content-Type: application/json".into(),
+                },
+                None,
+                None,
+            ),
+            E::BadRequest { code, message, path } => (StatusCode::BAD_REQUEST, code.into(), message, path, None),
+            E::ShuttingDown => (
+                StatusCode::SERVICE_UNAVAILABLE,
+                "shutting_down".into(),
+                "the server is shutting down; retry shortly".into(),
+                None,
+                None,
+            ),
+            E::Store(StoreError::CorruptGrid { automaton, grid, reason }) => {
+                let message = format!(
+                    "grid {grid} of automaton {automaton} is corrupt: {reason}; DELETE the automaton and POST its spec again"
+                );
+                tracing::error!(%automaton, %grid, %reason, "corrupt grid");
+                (StatusCode::INTERNAL_SERVER_ERROR, "corrupt_grid".into(), message, None, None)
+            }
+            E::Store(e) => {
+                tracing::error!(error = %e, "store error");
+                (
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    "internal".into(),
+                    "the server could not read or write its database; see its log".into(),
+                    None,
+                    None,
+                )
+            }
+            E::Internal(detail) => {
+                tracing::error!(error = %detail, "internal error");
+                (StatusCode::INTERNAL_SERVER_ERROR, "internal".into(), "internal error; see the server's log".into(), None, None)
+            }
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let (status, code, message, path, kind) = self.parts();
+        let body = ErrorBody { error: ErrorDetail { code: &code, message, path, kind } };
+        let bytes = serde_json::to_vec(&body).unwrap_or_else(|_| b"{\"error\":{\"code\":\"internal\"}}".to_vec());
+        let mut resp = (status, bytes).into_response();
+        resp.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
+        resp
+    }
+}

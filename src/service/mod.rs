@@ -1,0 +1,322 @@
+//! The HTTP service (CONTRACT section 3) on axum and tokio.
+//!
+//! Owns: the application state handed to every handler (store, job pool, filter cache, metrics,
+//! limits), the router and its middleware (body limit, request metrics, tracing spans), the
+//! server's life cycle (`run`: open the store, reclaim abandoned jobs, start workers, serve,
+//! and on shutdown stop claiming, put running jobs back in the queue, drain connections).
+//! It must not compute: numerical work belongs to the core, run through `jobs` and `wire`.
+
+pub mod errors;
+pub mod filter_cache;
+pub mod metrics;
+pub mod openapi;
+pub mod routes;
+pub mod views;
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::ops::Deref;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
+use axum::middleware::Next;
+use axum::response::Response;
+use axum::routing::{get, post};
+use axum::Router;
+use thiserror::Error;
+use tokio::net::TcpListener;
+
+use crate::jobs::{JobConfig, JobPool};
+use crate::spec::SpecLimits;
+use crate::store::{Store, StoreError};
+
+use filter_cache::FilterCache;
+use metrics::Metrics;
+
+/// Every route the router serves, as (method, path template). The OpenAPI document must
+/// describe each; a test holds the two together.
+pub const ROUTES: &[(&str, &str)] = &[
+    ("POST", "/v1/automata"),
+    ("GET", "/v1/automata"),
+    ("GET", "/v1/automata/{id}"),
+    ("DELETE", "/v1/automata/{id}"),
+    ("GET", "/v1/automata/{id}/grids"),
+    ("GET", "/v1/automata/{id}/modes/{mode}/grids/{kind}"),
+    ("GET", "/v1/automata/{id}/transitions/{from}/{to}/grids/{kind}"),
+    ("POST", "/v1/automata/{id}/filter"),
+    ("POST", "/v1/automata/{id}/filter/batch"),
+    ("POST", "/v1/automata/{id}/simulate"),
+    ("GET", "/v1/jobs/{id}"),
+    ("DELETE", "/v1/jobs/{id}"),
+    ("GET", "/healthz"),
+    ("GET", "/metrics"),
+    ("GET", "/openapi.json"),
+];
+
+/// Everything the server is configured with.
+#[derive(Debug, Clone)]
+pub struct ServiceConfig {
+    /// The SQLite file.
+    pub db: PathBuf,
+    pub jobs: JobConfig,
+    /// Memory budget of the in-memory filters.
+    pub filter_cache_bytes: usize,
+    /// Largest request body accepted.
+    pub max_body_bytes: usize,
+    /// Most queries in one `/filter/batch`.
+    pub max_batch: usize,
+    /// Batch bodies up to this size are answered on the runtime thread, larger ones off it.
+    pub inline_batch_bytes: usize,
+    pub spec_limits: SpecLimits,
+    /// How long a shutdown waits for connections to drain and workers to put their jobs back.
+    pub shutdown_grace: Duration,
+}
+
+impl ServiceConfig {
+    pub fn new(db: PathBuf) -> ServiceConfig {
+        ServiceConfig {
+            db,
+            jobs: JobConfig::default(),
+            filter_cache_bytes: 512 << 20,
+            max_body_bytes: 2 << 20,
+            max_batch: 10_000,
+            inline_batch_bytes: 16 << 10,
+            spec_limits: SpecLimits::default(),
+            shutdown_grace: Duration::from_secs(10),
+        }
+    }
+}
+
+/// Why the server could not run.
+#[derive(Debug, Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("the server failed: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// What every handler sees.
+pub struct AppInner {
+    pub store: Store,
+    pub jobs: JobPool,
+    pub filters: FilterCache,
+    pub metrics: Metrics,
+    pub config: ServiceConfig,
+    stopping: AtomicBool,
+    pub started: Instant,
+}
+
+#[derive(Clone)]
+pub struct AppState(Arc<AppInner>);
+
+impl Deref for AppState {
+    type Target = AppInner;
+    fn deref(&self) -> &AppInner {
+        &self.0
+    }
+}
+
+impl AppState {
+    pub fn is_stopping(&self) -> bool {
+        self.stopping.load(Ordering::Relaxed)
+    }
+}
+
+/// The router with every route and its middleware.
+pub fn router(app: AppState) -> Router {
+    use routes as r;
+    let limit = app.config.max_body_bytes;
+    Router::new()
+        .route("/v1/automata", post(r::post_automaton).get(r::list_automata))
+        .route("/v1/automata/{id}", get(r::get_automaton).delete(r::delete_automaton))
+        .route("/v1/automata/{id}/grids", get(r::list_grids))
+        .route("/v1/automata/{id}/modes/{mode}/grids/{kind}", get(r::mode_grid))
+        .route("/v1/automata/{id}/transitions/{from}/{to}/grids/{kind}", get(r::transition_grid))
+        .route("/v1/automata/{id}/filter", post(r::filter))
+        .route("/v1/automata/{id}/filter/batch", post(r::filter_batch))
+        .route("/v1/automata/{id}/simulate", post(r::simulate))
+        .route("/v1/jobs/{id}", get(r::get_job).delete(r::delete_job))
+        .route("/healthz", get(r::healthz))
+        .route("/metrics", get(r::metrics))
+        .route("/openapi.json", get(r::openapi))
+        .fallback(r::no_route)
+        .method_not_allowed_fallback(r::method_not_allowed)
+        .layer(DefaultBodyLimit::max(limit))
+        .layer(axum::middleware::from_fn_with_state(app.clone(), track))
+        .layer(tower_http::trace::TraceLayer::new_for_http().make_span_with(|req: &Request| {
+            let route = req.extensions().get::<MatchedPath>().map(|m| m.as_str().to_string()).unwrap_or_default();
+            tracing::debug_span!("request", method = %req.method(), route = %route, path = %req.uri().path())
+        }))
+        .with_state(app)
+}
+
+/// Records every request's route, status and latency, and hands handlers the body limit.
+async fn track(State(app): State<AppState>, mut req: Request, next: Next) -> Response {
+    let started = Instant::now();
+    let method = req.method().clone();
+    let route = req.extensions().get::<MatchedPath>().cloned();
+    req.extensions_mut().insert(routes::BodyLimit(app.config.max_body_bytes));
+    let resp = next.run(req).await;
+    let route = route.as_ref().map(|m| m.as_str()).unwrap_or("unmatched");
+    app.metrics.observe(&method, route, resp.status().as_u16(), started.elapsed());
+    resp
+}
+
+/// The Prometheus text of `/metrics`.
+pub async fn render_metrics(app: &AppState) -> Result<String, StoreError> {
+    use metrics::family;
+    let mut out = String::with_capacity(16 << 10);
+    app.metrics.render_requests(&mut out);
+    let counts = app.store.job_counts().await?;
+    let by_status: Vec<(String, f64)> =
+        counts.iter().map(|(s, n)| (format!("status=\"{}\"", s.as_str()), *n as f64)).collect();
+    family(&mut out, "hycbf_jobs", "gauge", "Jobs in the store, by status.", &by_status);
+    let queued = counts.iter().find(|(s, _)| *s == crate::store::JobStatus::Queued).map(|c| c.1).unwrap_or(0);
+    family(&mut out, "hycbf_job_queue_depth", "gauge", "Jobs waiting for a worker.", &[(String::new(), queued as f64)]);
+    family(
+        &mut out,
+        "hycbf_jobs_running_here",
+        "gauge",
+        "Jobs running in this process.",
+        &[(String::new(), app.jobs.running_here() as f64)],
+    );
+    family(&mut out, "hycbf_workers", "gauge", "Size of the worker pool.", &[(String::new(), app.jobs.workers() as f64)]);
+    let c = app.jobs.counters();
+    let ld = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed) as f64;
+    family(
+        &mut out,
+        "hycbf_jobs_finished_total",
+        "counter",
+        "Jobs this process ran to an end, by outcome.",
+        &[
+            ("outcome=\"succeeded\"".into(), ld(&c.succeeded)),
+            ("outcome=\"failed\"".into(), ld(&c.failed)),
+            ("outcome=\"cancelled\"".into(), ld(&c.cancelled)),
+            ("outcome=\"requeued\"".into(), ld(&c.requeued)),
+        ],
+    );
+    family(
+        &mut out,
+        "hycbf_jobs_reclaimed_total",
+        "counter",
+        "Jobs found running without a live process and queued again or failed.",
+        &[(String::new(), ld(&c.reclaimed))],
+    );
+    let (entries, bytes) = app.filters.usage();
+    let fc = &app.filters.counters;
+    family(&mut out, "hycbf_filter_cache_entries", "gauge", "Safety filters held in memory.", &[(String::new(), entries as f64)]);
+    family(&mut out, "hycbf_filter_cache_bytes", "gauge", "Bytes held by the in-memory filters.", &[(String::new(), bytes as f64)]);
+    family(
+        &mut out,
+        "hycbf_filter_cache_budget_bytes",
+        "gauge",
+        "Memory budget of the in-memory filters.",
+        &[(String::new(), app.filters.budget() as f64)],
+    );
+    family(&mut out, "hycbf_filter_cache_hits_total", "counter", "Filter lookups served from memory.", &[(String::new(), ld(&fc.hits))]);
+    family(&mut out, "hycbf_filter_cache_misses_total", "counter", "Filter lookups that went to the store.", &[(String::new(), ld(&fc.misses))]);
+    family(&mut out, "hycbf_filter_cache_loads_total", "counter", "Filters built from the store.", &[(String::new(), ld(&fc.loads))]);
+    family(
+        &mut out,
+        "hycbf_filter_cache_evictions_total",
+        "counter",
+        "Filters dropped to stay within the budget.",
+        &[(String::new(), ld(&fc.evictions))],
+    );
+    family(
+        &mut out,
+        "hycbf_uptime_seconds",
+        "gauge",
+        "Seconds since the server started.",
+        &[(String::new(), app.started.elapsed().as_secs_f64())],
+    );
+    Ok(out)
+}
+
+/// Runs the server on `listener` until `shutdown` resolves; then stops claiming jobs, puts the
+/// running ones back in the queue at their next solver step, drains connections and returns.
+pub async fn run(
+    config: ServiceConfig,
+    listener: TcpListener,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServiceError> {
+    let store = Store::open(&config.db).await?;
+    // Jobs left running by a process that died: queued again at once if their heartbeat is stale
+    // (the reaper catches the rest once it is).
+    let stale_ms = config.jobs.stale_after.as_millis() as i64;
+    for r in store.reclaim_stale(stale_ms, config.jobs.max_attempts, &[]).await? {
+        tracing::info!(job_id = %r.job_id, requeued = r.requeued, "reclaimed a job left running by a stopped process");
+    }
+    let jobs = JobPool::start(store.clone(), config.jobs.clone());
+    let app = AppState(Arc::new(AppInner {
+        store: store.clone(),
+        jobs,
+        filters: FilterCache::new(config.filter_cache_bytes),
+        metrics: Metrics::default(),
+        config: config.clone(),
+        stopping: AtomicBool::new(false),
+        started: Instant::now(),
+    }));
+    let addr: Option<SocketAddr> = listener.local_addr().ok();
+    tracing::info!(
+        addr = ?addr,
+        db = %config.db.display(),
+        workers = config.jobs.workers,
+        filter_cache_bytes = config.filter_cache_bytes,
+        "hycbf serving"
+    );
+
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    {
+        let app = app.clone();
+        tokio::spawn(async move {
+            shutdown.await;
+            tracing::info!("shutting down: no new jobs; running jobs go back to the queue");
+            app.stopping.store(true, Ordering::SeqCst);
+            app.jobs.begin_shutdown();
+            let _ = stop_tx.send(true);
+        });
+    }
+    let mut drained = stop_rx.clone();
+    let serve = axum::serve(listener, router(app.clone())).with_graceful_shutdown(async move {
+        let _ = drained.wait_for(|s| *s).await;
+    });
+    let mut stopped = stop_rx;
+    let grace = config.shutdown_grace;
+    tokio::select! {
+        r = std::future::IntoFuture::into_future(serve) => r?,
+        _ = async { let _ = stopped.wait_for(|s| *s).await; tokio::time::sleep(grace).await } => {
+            tracing::warn!("connections did not drain in time; closing them");
+        }
+    }
+    app.jobs.shutdown(grace).await;
+    store.close().await;
+    tracing::info!("hycbf stopped");
+    Ok(())
+}
+
+/// Resolves on ctrl-c or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {}
+        _ = term => {}
+    }
+}

@@ -1,0 +1,391 @@
+//! The handlers of every route of CONTRACT section 3. Each stays short: parse, ask the store, the
+//! job pool or the filter cache, answer. CPU work (large batches, simulations, grid encoding)
+//! leaves the async runtime through `spawn_blocking`.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::body::Bytes;
+use axum::extract::{FromRequest, Path, Query, Request, State};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+
+use crate::filter::FilterOutput;
+use crate::grid::ValueGrid;
+use crate::jobs::CancelReason;
+use crate::spec::{Automaton, SpecDoc};
+use crate::store::{CancelOutcome, JobStatus, Submission};
+use crate::synthesis::{GridKey, MODE_GRIDS, TRANSITION_GRIDS};
+use crate::wire::{self, BatchRequest, FilterRequest, SimulateRequest};
+
+use super::errors::ApiError;
+use super::views;
+use super::AppState;
+
+/// A request body declared as JSON, within the size limit (415 and 413 otherwise).
+pub struct JsonBody(pub Bytes);
+
+impl<S: Send + Sync> FromRequest<S> for JsonBody {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
+        let ct = req.headers().get(header::CONTENT_TYPE).map(|v| v.to_str().unwrap_or("(not text)").to_string());
+        let is_json = ct.as_deref().is_some_and(|ct| {
+            let essence = ct.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+            essence == "application/json" || (essence.starts_with("application/") && essence.ends_with("+json"))
+        });
+        if !is_json {
+            return Err(ApiError::UnsupportedMediaType { found: ct });
+        }
+        let limit = req.extensions().get::<BodyLimit>().map(|l| l.0).unwrap_or(usize::MAX);
+        match Bytes::from_request(req, state).await {
+            Ok(b) => Ok(JsonBody(b)),
+            Err(rej) if rej.status() == StatusCode::PAYLOAD_TOO_LARGE => Err(ApiError::TooLarge { limit }),
+            Err(rej) => Err(ApiError::BadRequest { code: "unreadable_body", message: rej.body_text(), path: None }),
+        }
+    }
+}
+
+/// The configured body limit, placed in request extensions so errors can quote it.
+#[derive(Debug, Clone, Copy)]
+pub struct BodyLimit(pub usize);
+
+/// A JSON response with a status.
+pub fn json<T: Serialize>(status: StatusCode, value: &T) -> Response {
+    match serde_json::to_vec(value) {
+        Ok(bytes) => {
+            let mut resp = (status, bytes).into_response();
+            resp.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
+            resp
+        }
+        Err(e) => ApiError::Internal(format!("cannot serialise a response: {e}")).into_response(),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Automata
+// ---------------------------------------------------------------------------------------------
+
+pub async fn post_automaton(State(app): State<AppState>, body: JsonBody) -> Result<Response, ApiError> {
+    if app.is_stopping() {
+        return Err(ApiError::ShuttingDown);
+    }
+    let bytes = body.0;
+    // Validation compiles every expression and may build a large lattice: keep it off the runtime
+    // for large bodies.
+    let limits = app.config.spec_limits;
+    let validate = move || -> Result<SpecDoc, ApiError> {
+        let doc = SpecDoc::from_json(&bytes).map_err(ApiError::InvalidSpec)?;
+        let aut = Automaton::validate(doc, &limits).map_err(ApiError::InvalidSpec)?;
+        Ok(aut.doc)
+    };
+    let doc = tokio::task::spawn_blocking(validate)
+        .await
+        .map_err(|e| ApiError::Internal(format!("validation panicked: {e}")))??;
+    let submission = app.store.submit(&doc).await?;
+    let job = submission.job();
+    let (status, existing) = match &submission {
+        Submission::Created(_) => (StatusCode::ACCEPTED, false),
+        Submission::Requeued(_) => (StatusCode::ACCEPTED, true),
+        Submission::Existing(_) => (StatusCode::OK, true),
+    };
+    if job.status == JobStatus::Queued {
+        app.jobs.notify();
+    }
+    tracing::info!(automaton_id = %job.automaton_id, job_id = %job.id, existing, status = %job.status, "spec submitted");
+    let doc = views::SubmitDoc { id: job.automaton_id.clone(), job_id: job.id.clone(), status: job.status, existing };
+    let mut resp = json(status, &doc);
+    if let Ok(loc) = HeaderValue::from_str(&format!("/v1/automata/{}", job.automaton_id)) {
+        resp.headers_mut().insert(header::LOCATION, loc);
+    }
+    Ok(resp)
+}
+
+#[derive(Debug, Deserialize)]
+pub struct ListParams {
+    pub limit: Option<String>,
+    pub offset: Option<String>,
+}
+
+fn parse_param(name: &str, value: Option<&str>, default: i64, max: i64) -> Result<i64, ApiError> {
+    match value {
+        None => Ok(default),
+        Some(v) => match v.parse::<i64>() {
+            Ok(n) if (0..=max).contains(&n) => Ok(n),
+            _ => Err(ApiError::BadRequest {
+                code: "invalid_query",
+                message: format!("`{name}` must be an integer from 0 to {max}, got `{v}`"),
+                path: Some(format!("?{name}")),
+            }),
+        },
+    }
+}
+
+pub async fn list_automata(
+    State(app): State<AppState>,
+    Query(params): Query<ListParams>,
+) -> Result<Response, ApiError> {
+    let limit = parse_param("limit", params.limit.as_deref(), 50, 1000)?;
+    let offset = parse_param("offset", params.offset.as_deref(), 0, i64::MAX / 2)?;
+    let (items, total) = app.store.list_automata(limit, offset).await?;
+    Ok(json(StatusCode::OK, &views::automaton_list(&items, total, limit, offset)))
+}
+
+pub async fn get_automaton(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    let Some(record) = app.store.automaton(&id).await? else {
+        return Err(ApiError::NotFound(format!("there is no automaton {id}")));
+    };
+    let job = app.store.job_for_automaton(&id).await?;
+    let report = match &job {
+        Some(j) if j.status == JobStatus::Succeeded => app.store.report(&id).await?,
+        _ => None,
+    };
+    let doc = views::automaton_doc(&record, job.as_ref(), report.as_deref())?;
+    Ok(json(StatusCode::OK, &doc))
+}
+
+pub async fn delete_automaton(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    if let Some(job) = app.store.job_for_automaton(&id).await? {
+        if job.status == JobStatus::Running {
+            app.store.request_cancel(&job.id).await?;
+            app.jobs.cancel(&job.id, CancelReason::Gone);
+        }
+    }
+    if !app.store.delete_automaton(&id).await? {
+        return Err(ApiError::NotFound(format!("there is no automaton {id}")));
+    }
+    app.filters.remove(&id);
+    tracing::info!(automaton_id = %id, "automaton deleted");
+    Ok(StatusCode::NO_CONTENT.into_response())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Jobs
+// ---------------------------------------------------------------------------------------------
+
+pub async fn get_job(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    match app.store.job(&id).await? {
+        Some(j) => Ok(json(StatusCode::OK, &views::job_doc(&j))),
+        None => Err(ApiError::NotFound(format!("there is no job {id}"))),
+    }
+}
+
+/// How long `DELETE /v1/jobs/{id}` waits for a running job to stop before answering 202.
+const CANCEL_WAIT: Duration = Duration::from_secs(3);
+
+pub async fn delete_job(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    match app.store.request_cancel(&id).await? {
+        CancelOutcome::NotFound => Err(ApiError::NotFound(format!("there is no job {id}"))),
+        CancelOutcome::Finished(JobStatus::Cancelled) | CancelOutcome::Cancelled => {
+            let job = app.store.job(&id).await?.ok_or_else(|| ApiError::NotFound(format!("there is no job {id}")))?;
+            tracing::info!(job_id = %id, "job cancelled");
+            Ok(json(StatusCode::OK, &views::job_doc(&job)))
+        }
+        CancelOutcome::Finished(status) => Err(ApiError::Conflict {
+            code: "already_finished",
+            message: format!("job {id} has already finished ({status}); it cannot be cancelled"),
+        }),
+        CancelOutcome::Requested => {
+            app.jobs.cancel(&id, CancelReason::User);
+            let started = Instant::now();
+            loop {
+                let job = app.store.job(&id).await?.ok_or_else(|| ApiError::NotFound(format!("there is no job {id}")))?;
+                if job.status != JobStatus::Running {
+                    tracing::info!(job_id = %id, status = %job.status, "running job stopped on request");
+                    return Ok(json(StatusCode::OK, &views::job_doc(&job)));
+                }
+                if started.elapsed() > CANCEL_WAIT {
+                    return Ok(json(StatusCode::ACCEPTED, &views::job_doc(&job)));
+                }
+                tokio::time::sleep(Duration::from_millis(25)).await;
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Grids
+// ---------------------------------------------------------------------------------------------
+
+/// 404 or 409 for an automaton whose grids cannot be served.
+async fn require_succeeded(app: &AppState, id: &str) -> Result<(), ApiError> {
+    match app.store.job_for_automaton(id).await? {
+        Some(j) if j.status == JobStatus::Succeeded => Ok(()),
+        Some(j) => Err(ApiError::NotReady { id: id.into(), status: Some(j.status), error: j.error }),
+        None => match app.store.automaton(id).await? {
+            None => Err(ApiError::NotFound(format!("there is no automaton {id}"))),
+            Some(_) => Err(ApiError::NotReady { id: id.into(), status: None, error: None }),
+        },
+    }
+}
+
+pub async fn list_grids(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    require_succeeded(&app, &id).await?;
+    let grids = app.store.grid_list(&id).await?;
+    let list = views::GridList { automaton_id: id.clone(), grids: grids.iter().map(|m| views::grid_doc(&id, m)).collect() };
+    Ok(json(StatusCode::OK, &list))
+}
+
+fn strip_npy(kind: &str) -> &str {
+    kind.strip_suffix(".npy").unwrap_or(kind)
+}
+
+pub async fn mode_grid(
+    State(app): State<AppState>,
+    Path((id, mode, kind)): Path<(String, String, String)>,
+) -> Result<Response, ApiError> {
+    let kind = strip_npy(&kind);
+    if !MODE_GRIDS.contains(&kind) {
+        return Err(ApiError::NotFound(format!(
+            "there is no mode grid `{kind}`; a mode has {}",
+            MODE_GRIDS.join(", ")
+        )));
+    }
+    serve_grid(&app, &id, GridKey::mode(&mode, kind)).await
+}
+
+pub async fn transition_grid(
+    State(app): State<AppState>,
+    Path((id, from, to, kind)): Path<(String, String, String, String)>,
+) -> Result<Response, ApiError> {
+    let kind = strip_npy(&kind);
+    if !TRANSITION_GRIDS.contains(&kind) {
+        return Err(ApiError::NotFound(format!(
+            "there is no transition grid `{kind}`; a transition has {}",
+            TRANSITION_GRIDS.join(", ")
+        )));
+    }
+    serve_grid(&app, &id, GridKey::transition(&from, &to, kind)).await
+}
+
+async fn serve_grid(app: &AppState, id: &str, key: GridKey) -> Result<Response, ApiError> {
+    require_succeeded(app, id).await?;
+    let Some(encoded) = app.store.grid(id, &key).await? else {
+        let what = match &key.to {
+            None => format!("mode `{}`", key.mode),
+            Some(to) => format!("transition `{}` -> `{to}`", key.mode),
+        };
+        return Err(ApiError::NotFound(format!(
+            "automaton {id} has no {what}; GET /v1/automata/{id}/grids lists its grids"
+        )));
+    };
+    let owned = id.to_string();
+    let checksum = encoded.meta.checksum.clone();
+    let npy = tokio::task::spawn_blocking(move || -> Result<Vec<u8>, ApiError> {
+        let grid: ValueGrid = encoded.decode(&owned)?;
+        Ok(grid.to_npy_bytes())
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("encoding a grid panicked: {e}")))??;
+    let filename = format!("{}.npy", key.file_stem());
+    let mut resp = (StatusCode::OK, npy).into_response();
+    let h = resp.headers_mut();
+    h.insert(header::CONTENT_TYPE, HeaderValue::from_static("application/octet-stream"));
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"{filename}\"")) {
+        h.insert(header::CONTENT_DISPOSITION, v);
+    }
+    if let Ok(v) = HeaderValue::from_str(&checksum) {
+        h.insert("x-checksum-sha256", v);
+    }
+    if let Ok(v) = HeaderValue::from_str(&format!("\"{checksum}\"")) {
+        h.insert(header::ETAG, v);
+    }
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("private, max-age=31536000, immutable"));
+    Ok(resp)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Filter and simulate
+// ---------------------------------------------------------------------------------------------
+
+pub async fn filter(State(app): State<AppState>, Path(id): Path<String>, body: JsonBody) -> Result<Response, ApiError> {
+    let filter = app.filters.get(&app.store, &id).await?;
+    let req: FilterRequest = wire::parse_json(&body.0)?;
+    let mut out = FilterOutput::with_controls(filter.automaton().controls.len());
+    let resp = wire::filter_one(&filter, &req, &mut out, "")?;
+    Ok(json(StatusCode::OK, &resp))
+}
+
+pub async fn filter_batch(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+    body: JsonBody,
+) -> Result<Response, ApiError> {
+    let filter = app.filters.get(&app.store, &id).await?;
+    let limit = app.config.max_batch;
+    let bytes = body.0;
+    let inline = bytes.len() <= app.config.inline_batch_bytes;
+    let run = move |filter: Arc<crate::filter::SafetyFilter>| -> Result<Vec<u8>, ApiError> {
+        let batch: BatchRequest = wire::parse_json(&bytes)?;
+        let resp = wire::filter_batch(&filter, &batch, limit)?;
+        serde_json::to_vec(&resp).map_err(|e| ApiError::Internal(format!("cannot serialise a batch: {e}")))
+    };
+    // Small batches answer inline; large ones would hold a runtime thread for milliseconds.
+    let bytes_out = if inline {
+        run(filter)?
+    } else {
+        tokio::task::spawn_blocking(move || run(filter))
+            .await
+            .map_err(|e| ApiError::Internal(format!("a batch panicked: {e}")))??
+    };
+    let mut resp = (StatusCode::OK, bytes_out).into_response();
+    resp.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
+    Ok(resp)
+}
+
+pub async fn simulate(State(app): State<AppState>, Path(id): Path<String>, body: JsonBody) -> Result<Response, ApiError> {
+    let filter = app.filters.get(&app.store, &id).await?;
+    let req: SimulateRequest = wire::parse_json(&body.0)?;
+    let resp = tokio::task::spawn_blocking(move || wire::simulate(&filter, &req))
+        .await
+        .map_err(|e| ApiError::Internal(format!("a simulation panicked: {e}")))??;
+    Ok(json(StatusCode::OK, &resp))
+}
+
+// ---------------------------------------------------------------------------------------------
+// Operations
+// ---------------------------------------------------------------------------------------------
+
+pub async fn healthz(State(app): State<AppState>) -> Response {
+    #[derive(Serialize)]
+    struct Health {
+        status: &'static str,
+        version: &'static str,
+        workers: usize,
+        jobs_running_here: usize,
+    }
+    let status = if app.is_stopping() { "stopping" } else { "ok" };
+    let code = if app.is_stopping() { StatusCode::SERVICE_UNAVAILABLE } else { StatusCode::OK };
+    json(
+        code,
+        &Health {
+            status,
+            version: env!("CARGO_PKG_VERSION"),
+            workers: app.jobs.workers(),
+            jobs_running_here: app.jobs.running_here(),
+        },
+    )
+}
+
+pub async fn metrics(State(app): State<AppState>) -> Result<Response, ApiError> {
+    let body = super::render_metrics(&app).await?;
+    let mut resp = (StatusCode::OK, body).into_response();
+    resp.headers_mut()
+        .insert(header::CONTENT_TYPE, HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"));
+    Ok(resp)
+}
+
+pub async fn openapi() -> Response {
+    let mut resp = (StatusCode::OK, super::openapi::DOCUMENT).into_response();
+    resp.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
+    resp
+}
+
+pub async fn no_route(method: axum::http::Method, uri: axum::http::Uri) -> ApiError {
+    ApiError::NoRoute(format!("no route serves {method} {}; GET /openapi.json lists the API", uri.path()))
+}
+
+pub async fn method_not_allowed(method: axum::http::Method, uri: axum::http::Uri, _h: HeaderMap) -> ApiError {
+    ApiError::MethodNotAllowed(format!("{} does not accept {method}; GET /openapi.json lists the API", uri.path()))
+}

@@ -1,0 +1,393 @@
+//! The JSON of the filter and simulate requests and answers (CONTRACT section 3), shared by the
+//! HTTP service and the command line so both answer alike.
+//!
+//! Owns: the wire types, their conversion to and from the core's plain types, and `WireError`
+//! (a code, a message and a JSON pointer path). It must not do I/O.
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::expr::{Expr, Scope};
+use crate::filter::qp::QpStatus;
+use crate::filter::{CbfChoice, FilterError, FilterOutput, Query, SafetyFilter};
+use crate::simulate::{Controller, Simulation, SimulationError, Trajectory};
+
+/// A request error: a machine-readable code, a message for a person, and where (JSON pointer).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct WireError {
+    pub code: &'static str,
+    pub message: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub path: Option<String>,
+}
+
+impl WireError {
+    pub fn new(code: &'static str, message: impl Into<String>, path: Option<String>) -> WireError {
+        WireError { code, message: message.into(), path }
+    }
+}
+
+impl std::fmt::Display for WireError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.path {
+            Some(p) => write!(f, "{} (at {p})", self.message),
+            None => write!(f, "{}", self.message),
+        }
+    }
+}
+
+/// Parses JSON into `T`, with a JSON pointer on every error: `malformed_json` for bad syntax,
+/// `invalid_request` for a wrong shape.
+pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, WireError> {
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = pointer(e.path());
+        let inner = e.into_inner();
+        let code = match inner.classify() {
+            serde_json::error::Category::Syntax | serde_json::error::Category::Eof => "malformed_json",
+            _ => "invalid_request",
+        };
+        WireError::new(code, inner.to_string(), Some(path))
+    })?;
+    de.end().map_err(|e| WireError::new("malformed_json", e.to_string(), Some("/".into())))?;
+    Ok(value)
+}
+
+fn pointer(path: &serde_path_to_error::Path) -> String {
+    use serde_path_to_error::Segment;
+    let mut out = String::new();
+    for seg in path.iter() {
+        match seg {
+            Segment::Seq { index } => out.push_str(&format!("/{index}")),
+            Segment::Map { key } => out.push_str(&format!("/{}", key.replace('~', "~0").replace('/', "~1"))),
+            Segment::Enum { variant } => out.push_str(&format!("/{variant}")),
+            Segment::Unknown => {}
+        }
+    }
+    if out.is_empty() {
+        "/".into()
+    } else {
+        out
+    }
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CbfChoiceDoc {
+    #[default]
+    SwitchAware,
+    Local,
+    Global,
+}
+
+/// `POST /v1/automata/{id}/filter`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FilterRequest {
+    pub mode: String,
+    pub state: Vec<f64>,
+    pub u_nom: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next: Option<Vec<String>>,
+    #[serde(default)]
+    pub cbf: CbfChoiceDoc,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ConstraintDoc {
+    pub cbf: String,
+    pub h: f64,
+    pub lf_h: f64,
+    pub lg_h: Vec<f64>,
+    pub slack: f64,
+    /// The soundness margin enforced on this CBF (`h >= delta`).
+    pub delta: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct FilterResponse {
+    pub u: Vec<f64>,
+    pub status: String,
+    /// The largest constraint violation at `u` (0 unless infeasible).
+    pub max_violation: f64,
+    pub constraints: Vec<ConstraintDoc>,
+}
+
+/// `POST /v1/automata/{id}/filter/batch`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BatchRequest {
+    pub queries: Vec<FilterRequest>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct BatchResponse {
+    pub results: Vec<FilterResponse>,
+}
+
+/// A filter request file for the command line: one request or a batch.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+pub enum FilterFile {
+    Batch(BatchRequest),
+    One(FilterRequest),
+}
+
+fn status_name(s: QpStatus) -> &'static str {
+    match s {
+        QpStatus::Unchanged => "unchanged",
+        QpStatus::Modified => "modified",
+        QpStatus::Infeasible => "infeasible",
+    }
+}
+
+/// Maps a filter error to a wire error whose path lies under `prefix` (`""` or `/queries/3`).
+pub fn filter_error(e: &FilterError, prefix: &str) -> WireError {
+    let at = |p: &str| Some(format!("{prefix}{p}"));
+    match e {
+        FilterError::UnknownMode(_) => WireError::new("unknown_mode", e.to_string(), at("/mode")),
+        FilterError::UnknownNext { .. } => WireError::new("unknown_mode", e.to_string(), at("/next")),
+        FilterError::Dimension { what, .. } => {
+            WireError::new("wrong_dimension", e.to_string(), at(&format!("/{what}")))
+        }
+        FilterError::NonFinite { what, index } => {
+            WireError::new("non_finite", e.to_string(), at(&format!("/{what}/{index}")))
+        }
+        FilterError::OutsideGrid(_) => WireError::new("outside_grid", e.to_string(), at("/state")),
+        FilterError::NoGlobalCbf => WireError::new("no_global_cbf", e.to_string(), at("/cbf")),
+        FilterError::TooManyConstraints(_) => WireError::new("too_many_constraints", e.to_string(), at("/next")),
+        FilterError::Solver(_) => WireError::new("solver_failed", e.to_string(), None),
+    }
+}
+
+/// Answers one filter request.
+pub fn filter_one(
+    filter: &SafetyFilter,
+    req: &FilterRequest,
+    out: &mut FilterOutput,
+    prefix: &str,
+) -> Result<FilterResponse, WireError> {
+    let (mode, next) = filter.resolve(&req.mode, req.next.as_deref()).map_err(|e| filter_error(&e, prefix))?;
+    let choice = match req.cbf {
+        CbfChoiceDoc::SwitchAware => CbfChoice::SwitchAware,
+        CbfChoiceDoc::Local => CbfChoice::Local,
+        CbfChoiceDoc::Global => CbfChoice::Global,
+    };
+    let query = Query { mode, state: &req.state, u_nom: &req.u_nom, next: next.as_deref(), choice };
+    filter.filter(&query, out).map_err(|e| match e {
+        FilterError::OutsideGrid(ref msg) => {
+            // Name the offending component when we can.
+            let axis = outside_axis(filter, &req.state);
+            WireError::new(
+                "outside_grid",
+                msg.clone(),
+                Some(match axis {
+                    Some(i) => format!("{prefix}/state/{i}"),
+                    None => format!("{prefix}/state"),
+                }),
+            )
+        }
+        other => filter_error(&other, prefix),
+    })?;
+    let m = filter.automaton().controls.len();
+    Ok(FilterResponse {
+        u: out.u.clone(),
+        status: status_name(out.status).into(),
+        max_violation: out.max_violation,
+        constraints: out
+            .constraints
+            .iter()
+            .map(|c| ConstraintDoc {
+                cbf: filter.barrier_name(c.barrier).to_string(),
+                h: c.h,
+                lf_h: c.lf_h,
+                lg_h: c.lg_h[..m].to_vec(),
+                slack: c.slack,
+                delta: c.delta,
+            })
+            .collect(),
+    })
+}
+
+fn outside_axis(filter: &SafetyFilter, state: &[f64]) -> Option<usize> {
+    let grid = &filter.automaton().grid;
+    grid.axes().iter().zip(state).position(|(a, &v)| !a.periodic && (v < a.lo || v > a.hi))
+}
+
+/// Answers a batch, in order; the first bad query fails the batch with its path.
+pub fn filter_batch(filter: &SafetyFilter, batch: &BatchRequest, limit: usize) -> Result<BatchResponse, WireError> {
+    if batch.queries.len() > limit {
+        return Err(WireError::new(
+            "batch_too_large",
+            format!("a batch may hold at most {limit} queries, this one has {}", batch.queries.len()),
+            Some("/queries".into()),
+        ));
+    }
+    let mut out = FilterOutput::with_controls(filter.automaton().controls.len());
+    let results = batch
+        .queries
+        .iter()
+        .enumerate()
+        .map(|(i, q)| filter_one(filter, q, &mut out, &format!("/queries/{i}")))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(BatchResponse { results })
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerDoc {
+    SwitchAware,
+    SwitchUnaware,
+    Global,
+}
+
+/// `POST /v1/automata/{id}/simulate`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SimulateRequest {
+    pub mode: String,
+    pub state: Vec<f64>,
+    pub controller: ControllerDoc,
+    pub nominal: Vec<String>,
+    pub dt: f64,
+    pub t_end: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop: Option<String>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TrajectoryDoc {
+    pub t: Vec<f64>,
+    pub x: Vec<Vec<f64>>,
+    pub u: Vec<Vec<f64>>,
+    pub u_nom: Vec<Vec<f64>>,
+    pub mode: Vec<String>,
+    /// The smallest enforced CBF value at each sample.
+    pub h: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SwitchDoc {
+    pub t: f64,
+    pub from: String,
+    pub to: String,
+    pub state: Vec<f64>,
+    pub in_safe_switching_set: bool,
+    pub h_next: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct MetricsDoc {
+    pub min_constraint: Option<f64>,
+    pub min_cbf: f64,
+    pub violated: bool,
+    pub t_final: f64,
+    pub stopped: bool,
+    pub ended_by: Option<String>,
+    pub infeasible_steps: usize,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SimulateResponse {
+    pub controller: ControllerDoc,
+    pub trajectory: TrajectoryDoc,
+    pub switches: Vec<SwitchDoc>,
+    pub metrics: MetricsDoc,
+}
+
+/// Compiles a simulate request against the filter's automaton.
+pub fn compile_simulation(filter: &SafetyFilter, req: &SimulateRequest) -> Result<Simulation, WireError> {
+    let aut = filter.automaton();
+    let mode = aut
+        .mode_index(&req.mode)
+        .ok_or_else(|| WireError::new("unknown_mode", format!("there is no mode named `{}`", req.mode), Some("/mode".into())))?;
+    let vars: Vec<&str> = aut.states.iter().map(String::as_str).collect();
+    let params: Vec<(&str, f64)> = aut.params.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+    let scope = Scope { vars: &vars, params: &params };
+    let limits = crate::expr::Limits::default();
+    let compile = |src: &str, path: String| {
+        Expr::compile(src, &scope, &limits)
+            .map_err(|e| WireError::new("invalid_expression", format!("in `{src}`: {e}"), Some(path)))
+    };
+    let nominal = req
+        .nominal
+        .iter()
+        .enumerate()
+        .map(|(j, s)| compile(s, format!("/nominal/{j}")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let stop = req.stop.as_deref().map(|s| compile(s, "/stop".into())).transpose()?;
+    Ok(Simulation {
+        mode,
+        state: req.state.clone(),
+        controller: match req.controller {
+            ControllerDoc::SwitchAware => Controller::SwitchAware,
+            ControllerDoc::SwitchUnaware => Controller::SwitchUnaware,
+            ControllerDoc::Global => Controller::Global,
+        },
+        nominal,
+        dt: req.dt,
+        t_end: req.t_end,
+        stop,
+    })
+}
+
+/// Runs a simulate request.
+pub fn simulate(filter: &SafetyFilter, req: &SimulateRequest) -> Result<SimulateResponse, WireError> {
+    let sim = compile_simulation(filter, req)?;
+    if let Some(i) = outside_axis(filter, &req.state) {
+        return Err(WireError::new(
+            "outside_grid",
+            format!("the initial state's component {i} lies outside the grid"),
+            Some(format!("/state/{i}")),
+        ));
+    }
+    let traj = crate::simulate::simulate(filter, &sim).map_err(|e| match e {
+        SimulationError::BadStep(_) => WireError::new("invalid_request", e.to_string(), Some("/dt".into())),
+        SimulationError::BadEnd(_) | SimulationError::TooManySteps(_) => {
+            WireError::new("invalid_request", e.to_string(), Some("/t_end".into()))
+        }
+        SimulationError::NominalLength { .. } => WireError::new("wrong_dimension", e.to_string(), Some("/nominal".into())),
+        SimulationError::Filter(FilterError::NoGlobalCbf) => {
+            WireError::new("no_global_cbf", "this automaton has no global_cbf", Some("/controller".into()))
+        }
+        SimulationError::Filter(f) => filter_error(&f, ""),
+    })?;
+    Ok(trajectory_doc(filter, req.controller, &traj))
+}
+
+pub fn trajectory_doc(filter: &SafetyFilter, controller: ControllerDoc, t: &Trajectory) -> SimulateResponse {
+    let aut = filter.automaton();
+    let name = |q: usize| aut.modes[q].name.clone();
+    SimulateResponse {
+        controller,
+        trajectory: TrajectoryDoc {
+            t: t.t.clone(),
+            x: t.x.clone(),
+            u: t.u.clone(),
+            u_nom: t.u_nom.clone(),
+            mode: t.mode.iter().map(|&q| name(q)).collect(),
+            h: t.h.clone(),
+        },
+        switches: t
+            .switches
+            .iter()
+            .map(|s| SwitchDoc {
+                t: s.t,
+                from: name(s.from),
+                to: name(s.to),
+                state: s.state.clone(),
+                in_safe_switching_set: s.in_safe_switching_set,
+                h_next: s.h_next,
+            })
+            .collect(),
+        metrics: MetricsDoc {
+            min_constraint: t.metrics.min_constraint,
+            min_cbf: t.metrics.min_cbf,
+            violated: t.metrics.violated,
+            t_final: t.metrics.t_final,
+            stopped: t.metrics.stopped,
+            ended_by: t.metrics.ended_by.clone(),
+            infeasible_steps: t.metrics.infeasible_steps,
+        },
+    }
+}
