@@ -6,7 +6,7 @@ CREATE TABLE automata (
     -- The content id: a hash of the canonical spec (SpecDoc::content_id).
     id          TEXT PRIMARY KEY NOT NULL,
     name        TEXT NOT NULL,
-    -- The canonical spec JSON (defaults filled in, keys sorted, numbers in one format).
+    -- The spec JSON with every default filled in (serde's serialisation of the validated SpecDoc).
     spec        TEXT NOT NULL,
     created_at  INTEGER NOT NULL
 );

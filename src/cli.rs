@@ -252,7 +252,10 @@ fn read_file(path: &Path) -> Result<Vec<u8>, CliError> {
 
 fn load_spec(path: &Path) -> Result<Automaton, CliError> {
     let text = read_file(path)?;
-    Ok(Automaton::from_json_with(&text, &SpecLimits::default())?)
+    Automaton::from_json_with(&text, &SpecLimits::default()).map_err(|e| match service::routes::syntax_error(&text) {
+        Some(w) => CliError::from(w),
+        None => CliError::from(e),
+    })
 }
 
 fn human_bytes(bytes: u128) -> String {
@@ -510,6 +513,7 @@ async fn filter(db: &Path, id: &str, request: &Path) -> Result<(), CliError> {
 
 async fn simulate(db: &Path, id: &str, request: &Path) -> Result<(), CliError> {
     let text = read_file(request)?;
+    let _: serde_json::Value = wire::parse_json(&text)?;
     let req: wire::SimulateRequest = wire::parse_json(&text)?;
     let filter = load_filter(db, id).await?;
     print_json(&wire::simulate(&filter, &req)?)

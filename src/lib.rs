@@ -35,6 +35,7 @@ pub mod filter;
 pub mod grid;
 pub mod jobs;
 pub mod levelset;
+pub mod montecarlo;
 pub mod loadgen;
 pub mod plot;
 pub mod service;

@@ -120,7 +120,7 @@ impl std::fmt::Display for JobStatus {
 pub struct AutomatonRecord {
     pub id: String,
     pub name: String,
-    /// The canonical spec JSON.
+    /// The spec JSON with defaults filled in (it reads back into the same `SpecDoc`).
     pub spec: String,
     pub created_at: i64,
 }
@@ -466,7 +466,9 @@ impl Store {
     /// again (same id, error cleared), since re-submitting is how a user asks for another try.
     pub async fn submit(&self, doc: &SpecDoc) -> Result<Submission, StoreError> {
         let id = doc.content_id();
-        let canonical = doc.canonical_json();
+        // The hash input (`canonical_json`) writes every number as a float, which `points` cannot
+        // be read back from; the stored text is the spec with defaults filled, which can.
+        let canonical = serde_json::to_string(doc).expect("a spec always serialises");
         let now = now_ms();
         let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
         let inserted = sqlx::query("INSERT INTO automata (id, name, spec, created_at) VALUES (?, ?, ?, ?) ON CONFLICT (id) DO NOTHING")

@@ -40,8 +40,9 @@ pub const MAX_MAGNITUDE: f64 = 1e100;
 /// it is clamped back and its rows checked again: round-off in a row of large values solved for a
 /// control with a small coefficient lands outside by more than a few ulps.
 const BOX_REL: f64 = 1e-9;
-/// A row whose Gram pivot falls below this fraction of its squared norm is a combination of others.
-const DEPENDENT_REL: f64 = 1e-12;
+/// A row whose part orthogonal to the others is below this fraction of its norm is a combination
+/// of them.
+const DEPENDENT_REL: f64 = 1e-8;
 /// A multiplier above `-MULTIPLIER_REL * scale` counts as non-negative in the KKT check.
 const MULTIPLIER_REL: f64 = 1e-12;
 /// Smallest admissible pivot of a row-equilibrated square solve.
@@ -54,8 +55,12 @@ const CERTIFICATE_BAND: f64 = 1e-3;
 const ACTIVE_SLACKS: [f64; 4] = [0.0, 1e-6, 1e-4, 1e-3];
 /// Clarabel's tolerances on its second, tight try.
 const TIGHT_TOL: f64 = 1e-13;
+/// Clarabel's unpolished QP answer is accepted within this multiple of the tolerance.
+const LOOSE_FACTOR: f64 = 1e3;
 /// Stage 2's tolerance as a fraction of the usual one (see [`Shift`]).
 const STAGE_TWO_FACTOR: f64 = 1e-3;
+/// The precision of t*, relative to the largest row's scale: a few dozen ulps of round-off.
+const T_STAR_REL: f64 = 1e-14;
 /// The LP's dual is enumerated over at most this many rows.
 const MAX_CERTIFIED_ROWS: usize = 12;
 /// A dual weight above `-DUAL_FLOOR` counts as non-negative (round-off of a zero weight).
@@ -392,20 +397,28 @@ fn clamp_near_box(lo: &[f64], hi: &[f64], slop: &[f64], x: &mut [f64]) -> bool {
 /// Which QP the rows describe: the filter's own, or stage 2 of an infeasible one (the box point
 /// closest to `u_nom` among those whose largest violation is `t*`: rows `a_k · u >= b_k - t*`).
 /// Stage 2 needs a tolerance only for the round-off in t*, so its tolerance is a fraction of the
-/// usual: a control whose effect on a row is below the usual tolerance is still placed exactly.
+/// usual one (a control whose effect on a row is below the usual tolerance is still placed
+/// exactly) plus the precision of t* itself, which is relative to the largest row's scale.
 #[derive(Debug, Clone, Copy)]
 struct Shift {
     t: f64,
     factor: f64,
+    absolute: f64,
 }
 
 impl Shift {
-    const NONE: Shift = Shift { t: 0.0, factor: 1.0 };
+    const NONE: Shift = Shift {
+        t: 0.0,
+        factor: 1.0,
+        absolute: 0.0,
+    };
 
-    fn stage_two(t: f64) -> Shift {
+    /// Stage 2 at `t`, for rows whose values reach `row_scale` (see [`row_scale`]).
+    fn stage_two(t: f64, row_scale: f64) -> Shift {
         Shift {
             t,
             factor: STAGE_TWO_FACTOR,
+            absolute: T_STAR_REL * row_scale.max(t.abs()),
         }
     }
 
@@ -415,7 +428,7 @@ impl Shift {
 
     /// The tolerance of a row whose usual tolerance is `row_tol`.
     fn tol(&self, row_tol: f64) -> f64 {
-        self.factor * (row_tol + REL_TOL * self.t.abs())
+        self.factor * row_tol + self.absolute
     }
 }
 
@@ -505,7 +518,8 @@ struct Work<'a> {
     r: &'a mut [f64],       // s * m: the tight rows restricted to the free controls
     c: &'a mut [f64],       // s: their residuals at the starting point
     norms: &'a mut [f64],   // s
-    chol: &'a mut [f64],    // s * s
+    tri: &'a mut [f64],     // s * s
+    q: &'a mut [f64],       // s * m: orthonormal rows
     square: &'a mut [f64],  // m * m
     keep: &'a mut [bool],   // s
     delta: &'a mut [f64],   // m
@@ -518,7 +532,8 @@ struct HeapWork {
     r: Vec<f64>,
     c: Vec<f64>,
     norms: Vec<f64>,
-    chol: Vec<f64>,
+    tri: Vec<f64>,
+    q: Vec<f64>,
     square: Vec<f64>,
     keep: Vec<bool>,
     delta: Vec<f64>,
@@ -532,7 +547,8 @@ impl HeapWork {
             r: vec![0.0; s * m],
             c: vec![0.0; s],
             norms: vec![0.0; s],
-            chol: vec![0.0; s * s],
+            tri: vec![0.0; s * s],
+            q: vec![0.0; s * m],
             square: vec![0.0; m * m],
             keep: vec![false; s],
             delta: vec![0.0; m],
@@ -546,7 +562,8 @@ impl HeapWork {
             r: &mut self.r,
             c: &mut self.c,
             norms: &mut self.norms,
-            chol: &mut self.chol,
+            tri: &mut self.tri,
+            q: &mut self.q,
             square: &mut self.square,
             keep: &mut self.keep,
             delta: &mut self.delta,
@@ -641,7 +658,8 @@ fn solve_active(
             &w.r[..s * f],
             &w.c[..s],
             drop_dependent,
-            &mut w.chol[..s * s],
+            &mut w.tri[..s * s],
+            &mut w.q[..s * f],
             &mut w.lam_raw[..s],
             &mut w.keep[..s],
             delta,
@@ -671,41 +689,42 @@ fn solve_active(
 }
 
 /// The smallest `delta` (n entries) with `r_i · delta = c_i` for the s rows of `r` (row-major), as
-/// `delta = sum lam_i r_i` through a Cholesky factor of the Gram matrix (`chol`: s*s scratch). A
-/// row that is numerically a combination of earlier ones makes the call return false, or is left
-/// out (`keep[i] = false`, `lam[i] = 0`) when `drop_dependent`.
+/// `delta = sum lam_i r_i`. The rows are orthonormalised by modified Gram-Schmidt with a second
+/// pass (`q`: s*n scratch, `tri`: s*s for `r = tri q`), so that the error grows with the rows'
+/// condition number, not with its square as through their Gram matrix. A row that is numerically a
+/// combination of earlier ones makes the call return false, or is left out (`keep[i] = false`,
+/// `lam[i] = 0`) when `drop_dependent`.
 #[allow(clippy::too_many_arguments)]
 fn min_norm_correction(
     n: usize,
     r: &[f64],
     c: &[f64],
     drop_dependent: bool,
-    chol: &mut [f64],
+    tri: &mut [f64],
+    q: &mut [f64],
     lam: &mut [f64],
     keep: &mut [bool],
     delta: &mut [f64],
 ) -> bool {
     let s = c.len();
-    let row = |i: usize| &r[i * n..(i + 1) * n];
+    tri[..s * s].fill(0.0);
     for i in 0..s {
-        let gii = dot(row(i), row(i));
-        let mut d = gii;
-        for j in 0..i {
-            if !keep[j] {
-                continue;
+        let (done, rest) = q.split_at_mut(i * n);
+        let v = &mut rest[..n];
+        v.copy_from_slice(&r[i * n..(i + 1) * n]);
+        let size = norm2(v);
+        for _pass in 0..2 {
+            for j in (0..i).filter(|&j| keep[j]) {
+                let qj = &done[j * n..(j + 1) * n];
+                let h = dot(qj, v);
+                v.iter_mut().zip(qj).for_each(|(x, y)| *x -= h * y);
+                tri[i * s + j] += h;
             }
-            let mut v = dot(row(i), row(j));
-            for q in 0..j {
-                if keep[q] {
-                    v -= chol[i * s + q] * chol[j * s + q];
-                }
-            }
-            let lij = v / chol[j * s + j];
-            chol[i * s + j] = lij;
-            d -= lij * lij;
         }
-        if gii > 0.0 && d > DEPENDENT_REL * gii {
-            chol[i * s + i] = d.sqrt();
+        let rest_norm = norm2(v);
+        if size > 0.0 && rest_norm > DEPENDENT_REL * size {
+            v.iter_mut().for_each(|x| *x /= rest_norm);
+            tri[i * s + i] = rest_norm;
             keep[i] = true;
         } else if drop_dependent {
             keep[i] = false;
@@ -713,38 +732,33 @@ fn min_norm_correction(
             return false;
         }
     }
+    // delta = sum y_j q_j with tri y = c (forward), and tri^T lam = y (backward).
     for i in 0..s {
         if !keep[i] {
             lam[i] = 0.0;
             continue;
         }
         let mut v = c[i];
-        for q in 0..i {
-            if keep[q] {
-                v -= chol[i * s + q] * lam[q];
-            }
+        for j in (0..i).filter(|&j| keep[j]) {
+            v -= tri[i * s + j] * lam[j];
         }
-        lam[i] = v / chol[i * s + i];
+        lam[i] = v / tri[i * s + i];
+    }
+    delta[..n].fill(0.0);
+    for j in (0..s).filter(|&j| keep[j]) {
+        for (d, qj) in delta.iter_mut().zip(&q[j * n..(j + 1) * n]) {
+            *d += lam[j] * qj;
+        }
     }
     for i in (0..s).rev() {
         if !keep[i] {
             continue;
         }
         let mut v = lam[i];
-        for q in i + 1..s {
-            if keep[q] {
-                v -= chol[q * s + i] * lam[q];
-            }
+        for j in (i + 1..s).filter(|&j| keep[j]) {
+            v -= tri[j * s + i] * lam[j];
         }
-        lam[i] = v / chol[i * s + i];
-    }
-    delta[..n].fill(0.0);
-    for i in 0..s {
-        if keep[i] {
-            for (d, ri) in delta.iter_mut().zip(row(i)) {
-                *d += lam[i] * ri;
-            }
-        }
+        lam[i] = v / tri[i * s + i];
     }
     true
 }
@@ -838,9 +852,9 @@ fn solve_fast(p: &BoxQp, m: usize, k: usize, method: QpMethod, u: &mut [f64]) ->
     }
     let (x_lp, t) = min_max_violation(p, m, k, scale)?;
     let closest = if m == 1 {
-        closed_form(p, k, Shift::stage_two(t))
+        closed_form(p, k, Shift::stage_two(t, row_scale(p, k)))
     } else {
-        active_set(p, m, k, Shift::stage_two(t), scale)
+        active_set(p, m, k, Shift::stage_two(t, row_scale(p, k)), scale)
     };
     let x = closest.unwrap_or(x_lp);
     let solution = finish(p, m, k, &x[..m], u, method);
@@ -891,14 +905,16 @@ fn active_set(p: &BoxQp, m: usize, k: usize, shift: Shift, scale: f64) -> Option
     let mut free = [0usize; MAX_M];
     let (mut r, mut rc, mut norms, mut lam_raw) =
         ([0.0; MAX_M * MAX_M], [0.0; MAX_M], [0.0; MAX_M], [0.0; MAX_M]);
-    let (mut chol, mut square, mut delta) = ([0.0; MAX_M * MAX_M], [0.0; MAX_M * MAX_M], [0.0; MAX_M]);
+    let (mut tri, mut q, mut square, mut delta) =
+        ([0.0; MAX_M * MAX_M], [0.0; MAX_M * MAX_M], [0.0; MAX_M * MAX_M], [0.0; MAX_M]);
     let mut keep = [false; MAX_M];
     let mut work = Work {
         free: &mut free,
         r: &mut r,
         c: &mut rc,
         norms: &mut norms,
-        chol: &mut chol,
+        tri: &mut tri,
+        q: &mut q,
         square: &mut square,
         keep: &mut keep,
         delta: &mut delta,
@@ -1040,13 +1056,30 @@ fn min_max_violation(p: &BoxQp, m: usize, k: usize, scale: f64) -> Option<([f64;
 
 fn clarabel_path(p: &BoxQp, m: usize, k: usize, u: &mut [f64]) -> Result<QpSolution, QpError> {
     let scale = control_scale(p);
-    if let Some(x) = clarabel_qp(p, m, k, Shift::NONE, scale)? {
-        let mut solution = finish(p, m, k, &x, u, QpMethod::Clarabel);
-        // Clarabel declared the problem solvable: its answer is the minimiser up to its accuracy.
-        solution.status = QpStatus::Modified;
-        return Ok(solution);
-    }
-    let (mut x_lp, certified) = clarabel_lp(p, m, k)?;
+    // Clarabel's answer is taken when it meets the tolerance (polished, it does), or a looser one
+    // when the polish failed. A reduced-accuracy answer that violates more, a failed solve and
+    // infeasibility all go through the min-max-violation LP, whose second stage is the QP's own
+    // answer when t* turns out to be zero.
+    let qp_error = match clarabel_qp(p, m, k, Shift::NONE, scale) {
+        Ok(Some(mut x)) => {
+            for j in 0..m {
+                x[j] = clamp(x[j], p.lo[j], p.hi[j]);
+            }
+            let loose = (0..k).all(|i| p.b[i] - dot(row_of(p.a, m, i), &x) <= LOOSE_FACTOR * tolerance(p, i));
+            if loose {
+                let mut solution = finish(p, m, k, &x, u, QpMethod::Clarabel);
+                solution.status = QpStatus::Modified;
+                return Ok(solution);
+            }
+            None
+        }
+        Ok(None) => None,
+        Err(e) => Some(e),
+    };
+    let (mut x_lp, certified) = match clarabel_lp(p, m, k) {
+        Ok(found) => found,
+        Err(e) => return Err(qp_error.unwrap_or(e)),
+    };
     x_lp.truncate(m);
     for j in 0..m {
         x_lp[j] = clamp(x_lp[j], p.lo[j], p.hi[j]);
@@ -1073,7 +1106,7 @@ fn clarabel_path(p: &BoxQp, m: usize, k: usize, u: &mut [f64]) -> Result<QpSolut
     for t in t_exact.into_iter().chain([t_upper]) {
         let extra = REL_TOL * t;
         // Stage 2 only improves closeness to u_nom; any failure leaves the LP's answer.
-        if let Ok(Some(mut x)) = clarabel_qp(p, m, k, Shift::stage_two(t), scale) {
+        if let Ok(Some(mut x)) = clarabel_qp(p, m, k, Shift::stage_two(t, row_scale(p, k)), scale) {
             for j in 0..m {
                 x[j] = clamp(x[j], p.lo[j], p.hi[j]);
             }
@@ -1090,7 +1123,7 @@ fn clarabel_path(p: &BoxQp, m: usize, k: usize, u: &mut [f64]) -> Result<QpSolut
 /// the box: the face contains every minimiser of the largest violation, so that point is the
 /// closest of them to `u_nom`.
 fn project_onto_face(p: &BoxQp, m: usize, k: usize, t: f64, face: &Face, scale: f64) -> Option<Vec<f64>> {
-    let shift = Shift::stage_two(t);
+    let shift = Shift::stage_two(t, row_scale(p, k));
     let c: Vec<f64> = p.b.iter().map(|b| b - t).collect();
     let tol: Vec<f64> = (0..k).map(|i| shift.tol(tolerance(p, i))).collect();
     let cons = Constraints {
@@ -1334,7 +1367,7 @@ fn clarabel_qp(p: &BoxQp, m: usize, k: usize, shift: Shift, scale: f64) -> Resul
         for i in 0..len {
             let row = cons.row(i);
             let s = 1.0 / norm2(row);
-            let relax = if shift.is_stage_two() { 0.5 * cons.tol[i] / shift.factor } else { 0.0 };
+            let relax = if shift.is_stage_two() { 0.5 * (cons.tol[i] - shift.absolute) / shift.factor } else { 0.0 };
             let scaled: Vec<f64> = row.iter().map(|v| v * s).collect();
             conic.at_least(&scaled, (cons.c[i] - relax) * s / unit);
         }
@@ -1501,7 +1534,11 @@ fn polish(
                 None => None,
             })
             .collect();
-        let rows: Vec<usize> = (0..cons.len()).filter(|&i| active[i]).collect();
+        // So is a row that clarabel's answer violates: a reduced-accuracy answer can sit
+        // outside a row that binds.
+        let rows: Vec<usize> = (0..cons.len())
+            .filter(|&i| active[i] || cons.slack(i, &sol.x) < -0.5 * cons.tol[i])
+            .collect();
         let members = guessed.len() + rows.len();
         if members > MAX_CERTIFIED_ROWS {
             continue;

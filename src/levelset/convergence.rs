@@ -6,6 +6,9 @@
 //! differs from a face neighbour's (periodic axes wrap). Far-field drift, which an extrapolated
 //! edge keeps up forever, does not count. It must not know about schemes or dynamics.
 
+// Loops index several arrays at the same position on purpose.
+#![allow(clippy::needless_range_loop)]
+
 use rayon::prelude::*;
 
 use super::lines::Lines;

@@ -17,6 +17,9 @@
 //! folded into that axis's pass; and each array is stored only along the axes it varies on, so a
 //! line of the last axis often sees constants. It must not know about schemes or time.
 
+// Loops index several arrays at the same position on purpose.
+#![allow(clippy::needless_range_loop)]
+
 use rayon::prelude::*;
 
 use super::lines::TAIL;
@@ -64,7 +67,7 @@ impl Coef {
             let mut p = 0;
             let mut rest = c;
             for k in 0..n {
-                if strides[k] > 0 {
+                if varies[k] {
                     p += rest / strides[k] * full_strides[k];
                     rest %= strides[k];
                 }

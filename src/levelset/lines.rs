@@ -60,9 +60,9 @@ impl Lines {
     /// Multi-index of line `line` on the axes before the last, written into `idx[..ndim - 1]`.
     pub fn line_index(&self, line: usize, idx: &mut [usize]) {
         let mut rest = line * self.line_len;
-        for k in 0..self.ndim() - 1 {
-            idx[k] = rest / self.strides[k];
-            rest %= self.strides[k];
+        for (i, s) in idx.iter_mut().zip(&self.strides[..self.ndim() - 1]) {
+            *i = rest / s;
+            rest %= s;
         }
     }
 

@@ -166,7 +166,7 @@ pub fn solve(
     check_inputs(grid, dynamics, initial, target, cfg)?;
     let ham = Hamiltonian::build(grid, dynamics)?;
     let dt = if ham.max_speed > 0.0 { cfg.cfl / ham.max_speed } else { cfg.horizon };
-    if !(dt > 0.0) || !dt.is_finite() {
+    if !dt.is_finite() || dt <= 0.0 {
         return Err(SolveError::Config(format!("the time step {dt} s is not usable; rescale the states")));
     }
     let stepper = Stepper::new(Lines::new(grid), ham, &grid.spacings(), cfg.accuracy.rk_stages());

@@ -17,7 +17,7 @@ use crate::jobs::CancelReason;
 use crate::spec::{Automaton, SpecDoc};
 use crate::store::{CancelOutcome, JobStatus, Submission};
 use crate::synthesis::{GridKey, MODE_GRIDS, TRANSITION_GRIDS};
-use crate::wire::{self, BatchRequest, FilterRequest, SimulateRequest};
+use crate::wire::{self, BatchRequest, FilterRequest, SimulateRequest, WireError};
 
 use super::errors::ApiError;
 use super::views;
@@ -51,6 +51,22 @@ impl<S: Send + Sync> FromRequest<S> for JsonBody {
 #[derive(Debug, Clone, Copy)]
 pub struct BodyLimit(pub usize);
 
+/// Why `bytes` is not JSON at all, if it is not. Called only after a typed parse failed: a
+/// typed parse may meet a wrong type before it meets the syntax error, and the user should hear
+/// about the syntax first.
+pub fn syntax_error(bytes: &[u8]) -> Option<WireError> {
+    match serde_json::from_slice::<serde::de::IgnoredAny>(bytes) {
+        Ok(_) => None,
+        Err(e) => Some(WireError::new("malformed_json", e.to_string(), Some("/".into()))),
+    }
+}
+
+/// Parses a request body into `T`: 400 `malformed_json` for text that is not JSON, 422 with a
+/// JSON pointer for JSON of the wrong shape.
+pub fn parse_body<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    wire::parse_json(bytes).map_err(|e| ApiError::Wire(syntax_error(bytes).unwrap_or(e)))
+}
+
 /// A JSON response with a status.
 pub fn json<T: Serialize>(status: StatusCode, value: &T) -> Response {
     match serde_json::to_vec(value) {
@@ -76,7 +92,10 @@ pub async fn post_automaton(State(app): State<AppState>, body: JsonBody) -> Resu
     // for large bodies.
     let limits = app.config.spec_limits;
     let validate = move || -> Result<SpecDoc, ApiError> {
-        let doc = SpecDoc::from_json(&bytes).map_err(ApiError::InvalidSpec)?;
+        let doc = SpecDoc::from_json(&bytes).map_err(|e| match syntax_error(&bytes) {
+            Some(w) => ApiError::Wire(w),
+            None => ApiError::InvalidSpec(e),
+        })?;
         let aut = Automaton::validate(doc, &limits).map_err(ApiError::InvalidSpec)?;
         Ok(aut.doc)
     };
@@ -301,7 +320,7 @@ async fn serve_grid(app: &AppState, id: &str, key: GridKey) -> Result<Response, 
 
 pub async fn filter(State(app): State<AppState>, Path(id): Path<String>, body: JsonBody) -> Result<Response, ApiError> {
     let filter = app.filters.get(&app.store, &id).await?;
-    let req: FilterRequest = wire::parse_json(&body.0)?;
+    let req: FilterRequest = parse_body(&body.0)?;
     let mut out = FilterOutput::with_controls(filter.automaton().controls.len());
     let resp = wire::filter_one(&filter, &req, &mut out, "")?;
     Ok(json(StatusCode::OK, &resp))
@@ -317,7 +336,7 @@ pub async fn filter_batch(
     let bytes = body.0;
     let inline = bytes.len() <= app.config.inline_batch_bytes;
     let run = move |filter: Arc<crate::filter::SafetyFilter>| -> Result<Vec<u8>, ApiError> {
-        let batch: BatchRequest = wire::parse_json(&bytes)?;
+        let batch: BatchRequest = parse_body(&bytes)?;
         let resp = wire::filter_batch(&filter, &batch, limit)?;
         serde_json::to_vec(&resp).map_err(|e| ApiError::Internal(format!("cannot serialise a batch: {e}")))
     };
@@ -336,7 +355,7 @@ pub async fn filter_batch(
 
 pub async fn simulate(State(app): State<AppState>, Path(id): Path<String>, body: JsonBody) -> Result<Response, ApiError> {
     let filter = app.filters.get(&app.store, &id).await?;
-    let req: SimulateRequest = wire::parse_json(&body.0)?;
+    let req: SimulateRequest = parse_body(&body.0)?;
     let resp = tokio::task::spawn_blocking(move || wire::simulate(&filter, &req))
         .await
         .map_err(|e| ApiError::Internal(format!("a simulation panicked: {e}")))??;
