@@ -163,9 +163,10 @@ impl CliError {
 }
 
 fn init_logging(filter: &str) {
-    let filter = tracing_subscriber::EnvFilter::try_new(filter)
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+    let filter =
+        tracing_subscriber::EnvFilter::try_new(filter).unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ =
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
 }
 
 /// Runs a parsed command line; the exit code follows the module comment.
@@ -296,15 +297,16 @@ pub fn summary(aut: &Automaton) -> String {
     line(&mut s, "controls", d.controls.join(", "));
     let params: Vec<String> = d.params.iter().map(|(k, v)| format!("{k} = {v}")).collect();
     line(&mut s, "params", if params.is_empty() { "none".into() } else { params.join(", ") });
-    let modes: Vec<String> = aut
-        .modes
-        .iter()
-        .map(|m| format!("{}{}", m.name, if m.refine_cbf { " (cbf refined)" } else { "" }))
-        .collect();
+    let modes: Vec<String> =
+        aut.modes.iter().map(|m| format!("{}{}", m.name, if m.refine_cbf { " (cbf refined)" } else { "" })).collect();
     line(&mut s, "modes", format!("{}: {}", modes.len(), modes.join(", ")));
     let trans: Vec<String> =
         aut.transitions.iter().map(|t| format!("{} -> {}", aut.modes[t.from].name, aut.modes[t.to].name)).collect();
-    line(&mut s, "transitions", if trans.is_empty() { "none".into() } else { format!("{}: {}", trans.len(), trans.join(", ")) });
+    line(
+        &mut s,
+        "transitions",
+        if trans.is_empty() { "none".into() } else { format!("{}: {}", trans.len(), trans.join(", ")) },
+    );
     line(&mut s, "global cbf", if d.global_cbf.is_some() { "yes".into() } else { "no".into() });
     let axes: Vec<String> = aut
         .grid
@@ -335,7 +337,8 @@ pub fn summary(aut: &Automaton) -> String {
         ),
     );
     let sv = &d.solver;
-    let accuracy = serde_json::to_value(sv.accuracy).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
+    let accuracy =
+        serde_json::to_value(sv.accuracy).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
     line(
         &mut s,
         "solver",
@@ -427,7 +430,8 @@ async fn synth(db: &Path, spec: &Path) -> Result<(), CliError> {
             // Another process runs it (a server's worker, another `hycbf synth`): follow it.
             bar.set_message("running in another process");
             loop {
-                let j = store.job(&job_id).await?.ok_or_else(|| CliError::Failed(format!("job {job_id} disappeared")))?;
+                let j =
+                    store.job(&job_id).await?.ok_or_else(|| CliError::Failed(format!("job {job_id} disappeared")))?;
                 bar.set_position((j.fraction.clamp(0.0, 1.0) * 1000.0) as u64);
                 if let Some(stage) = &j.stage {
                     bar.set_message(format!("{stage} (in another process)"));
@@ -484,15 +488,18 @@ async fn export(db: &Path, id: &str, dir: &Path) -> Result<(), CliError> {
         serde_json::from_str(&report).map_err(|e| CliError::Failed(format!("the stored report is unreadable: {e}")))?;
     let text = serde_json::to_string_pretty(&report).map_err(|e| CliError::Failed(e.to_string()))?;
     let path = dir.join("report.json");
-    std::fs::write(&path, text + "\n").map_err(|e| CliError::Failed(format!("cannot write {}: {e}", path.display())))?;
+    std::fs::write(&path, text + "\n")
+        .map_err(|e| CliError::Failed(format!("cannot write {}: {e}", path.display())))?;
     println!("wrote {} grids and report.json to {}", grids.len(), dir.display());
     Ok(())
 }
 
 async fn load_filter(db: &Path, id: &str) -> Result<crate::filter::SafetyFilter, CliError> {
     let store = open_succeeded(db, id).await?;
-    let (record, grids, report) =
-        store.stored_synthesis(id).await?.ok_or_else(|| CliError::Failed(format!("automaton {id} has no synthesis")))?;
+    let (record, grids, report) = store
+        .stored_synthesis(id)
+        .await?
+        .ok_or_else(|| CliError::Failed(format!("automaton {id} has no synthesis")))?;
     store.close().await;
     Ok(filter_cache::build_filter(id, &record.spec, &grids, &report)?)
 }

@@ -206,7 +206,13 @@ fn queries(aut: &Automaton, mode: &str, count: usize, seed: u64) -> Vec<Value> {
         .collect()
 }
 
-async fn filter_phase(addr: SocketAddr, id: &str, bodies: &[Vec<u8>], connections: usize, seconds: f64) -> Result<Latencies, String> {
+async fn filter_phase(
+    addr: SocketAddr,
+    id: &str,
+    bodies: &[Vec<u8>],
+    connections: usize,
+    seconds: f64,
+) -> Result<Latencies, String> {
     let path = format!("/v1/automata/{id}/filter");
     let requests: std::sync::Arc<Vec<Vec<u8>>> =
         std::sync::Arc::new(bodies.iter().map(|b| request("POST", addr, &path, Some(b))).collect());
@@ -279,7 +285,9 @@ async fn wait_job(addr: SocketAddr, job_id: &str, until: &[&str], timeout: Durat
 }
 
 fn loadavg() -> String {
-    std::fs::read_to_string("/proc/loadavg").map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" ")).unwrap_or_default()
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_default()
 }
 
 fn ms(us: f64) -> String {
@@ -319,7 +327,9 @@ pub async fn run(args: LoadArgs) -> Result<(), String> {
     let aut = Automaton::from_json(&text).map_err(|e| format!("{}: {e}", args.spec.display()))?;
     let mode = match &args.mode {
         Some(m) => m.clone(),
-        None => aut.transitions.first().map(|t| aut.modes[t.from].name.clone()).unwrap_or_else(|| aut.modes[0].name.clone()),
+        None => {
+            aut.transitions.first().map(|t| aut.modes[t.from].name.clone()).unwrap_or_else(|| aut.modes[0].name.clone())
+        }
     };
     if aut.mode_index(&mode).is_none() {
         return Err(format!("the spec has no mode `{mode}`"));
@@ -355,13 +365,17 @@ pub async fn run(args: LoadArgs) -> Result<(), String> {
         }
     }
     let re = Latencies::of(lat, 0, 1.0);
-    println!("re-POST (finished spec)      p50 {} ms  p99 {} ms  max {} ms ({} requests, all 200)", ms(re.p50), ms(re.p99), ms(re.max), re.count);
+    println!(
+        "re-POST (finished spec)      p50 {} ms  p99 {} ms  max {} ms ({} requests, all 200)",
+        ms(re.p50),
+        ms(re.p99),
+        ms(re.max),
+        re.count
+    );
 
     // 3. Bodies.
-    let singles: Vec<Vec<u8>> = queries(&aut, &mode, 512, 0x9e37_79b9_7f4a_7c15)
-        .iter()
-        .map(|q| serde_json::to_vec(q).expect("json"))
-        .collect();
+    let singles: Vec<Vec<u8>> =
+        queries(&aut, &mode, 512, 0x9e37_79b9_7f4a_7c15).iter().map(|q| serde_json::to_vec(q).expect("json")).collect();
     let batch_body = serde_json::to_vec(&json!({"queries": queries(&aut, &mode, args.batch, 42)})).expect("json");
     // Check that the queries are answerable (not 422) before timing.
     let (s, v) = call(addr, "POST", &format!("/v1/automata/{id}/filter"), Some(&singles[0])).await?;

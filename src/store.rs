@@ -63,12 +63,7 @@ pub fn rfc3339(ms: i64) -> String {
     let day = doy - (153 * mp + 2) / 5 + 1;
     let month = if mp < 10 { mp + 3 } else { mp - 9 };
     let year = yoe + era * 400 + if month <= 2 { 1 } else { 0 };
-    format!(
-        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}.{millis:03}Z",
-        rem / 3600,
-        (rem / 60) % 60,
-        rem % 60
-    )
+    format!("{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}.{millis:03}Z", rem / 3600, (rem / 60) % 60, rem % 60)
 }
 
 /// The life cycle of a synthesis job.
@@ -471,14 +466,16 @@ impl Store {
         let canonical = serde_json::to_string(doc).expect("a spec always serialises");
         let now = now_ms();
         let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
-        let inserted = sqlx::query("INSERT INTO automata (id, name, spec, created_at) VALUES (?, ?, ?, ?) ON CONFLICT (id) DO NOTHING")
-            .bind(&id)
-            .bind(&doc.name)
-            .bind(&canonical)
-            .bind(now)
-            .execute(&mut *tx)
-            .await?
-            .rows_affected()
+        let inserted = sqlx::query(
+            "INSERT INTO automata (id, name, spec, created_at) VALUES (?, ?, ?, ?) ON CONFLICT (id) DO NOTHING",
+        )
+        .bind(&id)
+        .bind(&doc.name)
+        .bind(&canonical)
+        .bind(now)
+        .execute(&mut *tx)
+        .await?
+        .rows_affected()
             == 1;
         let existing = sqlx::query(&format!("SELECT {JOB_COLUMNS} FROM jobs WHERE automaton_id = ?"))
             .bind(&id)
@@ -524,7 +521,10 @@ impl Store {
     }
 
     async fn job_in(tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>, job_id: &str) -> Result<JobRecord, StoreError> {
-        let row = sqlx::query(&format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = ?")).bind(job_id).fetch_one(&mut **tx).await?;
+        let row = sqlx::query(&format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = ?"))
+            .bind(job_id)
+            .fetch_one(&mut **tx)
+            .await?;
         job_from_row(&row)
     }
 
@@ -559,7 +559,10 @@ impl Store {
             let id: String = r.try_get("id")?;
             let status: Option<String> = r.try_get("status")?;
             items.push(AutomatonSummary {
-                status: status.map(|s| s.parse()).transpose().map_err(|e: String| corrupt(format!("the job of {id}"), e))?,
+                status: status
+                    .map(|s| s.parse())
+                    .transpose()
+                    .map_err(|e: String| corrupt(format!("the job of {id}"), e))?,
                 name: r.try_get("name")?,
                 created_at: r.try_get("created_at")?,
                 job_id: r.try_get("job_id")?,
@@ -616,31 +619,37 @@ impl Store {
         }
         let row = q.fetch_optional(&self.pool).await?;
         row.map(|r| {
-            Ok(ClaimedJob { id: r.try_get("id")?, automaton_id: r.try_get("automaton_id")?, attempts: r.try_get("attempts")? })
+            Ok(ClaimedJob {
+                id: r.try_get("id")?,
+                automaton_id: r.try_get("automaton_id")?,
+                attempts: r.try_get("attempts")?,
+            })
         })
         .transpose()
     }
 
     /// Records a running job's progress and heartbeat. Returns `Some(cancel_requested)` while the
     /// job is still running, `None` when it no longer is (deleted or cancelled from elsewhere).
-    pub async fn record_progress(&self, job: &ClaimedJob, p: Option<&SynthesisProgress>) -> Result<Option<bool>, StoreError> {
+    pub async fn record_progress(
+        &self,
+        job: &ClaimedJob,
+        p: Option<&SynthesisProgress>,
+    ) -> Result<Option<bool>, StoreError> {
         let now = now_ms();
         let row = match p {
-            Some(p) => {
-                sqlx::query(
-                    "UPDATE jobs SET progress_fraction = ?, progress_stage = ?, progress_step = ?, progress_residual = ?, \
+            Some(p) => sqlx::query(
+                "UPDATE jobs SET progress_fraction = ?, progress_stage = ?, progress_step = ?, progress_residual = ?, \
                      heartbeat_at = ? WHERE id = ? AND status = 'running' AND attempts = ? RETURNING cancel_requested",
-                )
-                .bind(if p.fraction.is_finite() { p.fraction.clamp(0.0, 1.0) } else { 0.0 })
-                .bind(&p.stage)
-                .bind(i64::try_from(p.step).unwrap_or(i64::MAX))
-                .bind(p.residual.filter(|r| r.is_finite()))
-                .bind(now)
-                .bind(&job.id)
-                .bind(job.attempts)
-                .fetch_optional(&self.pool)
-                .await?
-            }
+            )
+            .bind(if p.fraction.is_finite() { p.fraction.clamp(0.0, 1.0) } else { 0.0 })
+            .bind(&p.stage)
+            .bind(i64::try_from(p.step).unwrap_or(i64::MAX))
+            .bind(p.residual.filter(|r| r.is_finite()))
+            .bind(now)
+            .bind(&job.id)
+            .bind(job.attempts)
+            .fetch_optional(&self.pool)
+            .await?,
             None => {
                 sqlx::query(
                     "UPDATE jobs SET heartbeat_at = ? WHERE id = ? AND status = 'running' AND attempts = ? \
@@ -650,7 +659,7 @@ impl Store {
                 .bind(&job.id)
                 .bind(job.attempts)
                 .fetch_optional(&self.pool)
-                    .await?
+                .await?
             }
         };
         row.map(|r| Ok(r.try_get::<i64, _>("cancel_requested")? != 0)).transpose()
@@ -781,7 +790,12 @@ impl Store {
     /// Finds running jobs whose heartbeat is older than `stale_ms` (their process died) and
     /// queues them again, or fails them once they have been started `max_attempts` times.
     /// Jobs named in `live` run in this process and are left alone.
-    pub async fn reclaim_stale(&self, stale_ms: i64, max_attempts: i64, live: &[String]) -> Result<Vec<Reclaimed>, StoreError> {
+    pub async fn reclaim_stale(
+        &self,
+        stale_ms: i64,
+        max_attempts: i64,
+        live: &[String],
+    ) -> Result<Vec<Reclaimed>, StoreError> {
         let cutoff = now_ms() - stale_ms;
         let rows = sqlx::query(
             "SELECT id, attempts FROM jobs WHERE status = 'running' AND (heartbeat_at IS NULL OR heartbeat_at < ?)",

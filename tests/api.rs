@@ -530,7 +530,12 @@ async fn a_panic_or_an_error_fails_the_job_not_the_server() {
     assert_eq!(job["status"], "failed");
     let msg = job["error"].as_str().unwrap();
     assert!(msg.contains("panicked") && msg.contains("deliberate test panic"), "{msg}");
-    let (s, e) = srv.post(&format!("/v1/automata/{}/filter", sub["id"].as_str().unwrap()), &json!({"mode": "dry", "state": [1, 20, 50], "u_nom": [0]})).await;
+    let (s, e) = srv
+        .post(
+            &format!("/v1/automata/{}/filter", sub["id"].as_str().unwrap()),
+            &json!({"mode": "dry", "state": [1, 20, 50], "u_nom": [0]}),
+        )
+        .await;
     assert_eq!((s, err_code(&e)), (409, "not_ready"));
     assert!(e["error"]["message"].as_str().unwrap().contains("failed"), "{e}");
 
@@ -710,7 +715,10 @@ async fn the_filter_cache_evicts_the_least_recently_used() {
     assert_eq!(fa, fb, "the two specs differ only in name");
     let text = srv.client.get(srv.url("/metrics")).send().await.unwrap().text().await.unwrap();
     let value = |name: &str| -> f64 {
-        text.lines().find(|l| l.starts_with(name) && l[name.len()..].starts_with(' ')).unwrap()[name.len()..].trim().parse().unwrap()
+        text.lines().find(|l| l.starts_with(name) && l[name.len()..].starts_with(' ')).unwrap()[name.len()..]
+            .trim()
+            .parse()
+            .unwrap()
     };
     assert_eq!(value("hycbf_filter_cache_loads_total"), 3.0, "{text}");
     assert_eq!(value("hycbf_filter_cache_evictions_total"), 2.0);
@@ -736,8 +744,13 @@ async fn metrics_count_routes_statuses_latencies_and_jobs() {
     let route = "route=\"/v1/automata/{id}/filter\"";
     assert!(text.contains(&format!("hycbf_http_requests_total{{method=\"POST\",{route},status=\"200\"}} 3")), "{text}");
     assert!(text.contains(&format!("hycbf_http_requests_total{{method=\"POST\",{route},status=\"422\"}} 1")), "{text}");
-    assert!(text.contains(&format!("hycbf_http_request_duration_seconds_count{{method=\"POST\",{route}}} 4")), "{text}");
-    assert!(text.contains(&format!("hycbf_http_request_duration_seconds_bucket{{method=\"POST\",{route},le=\"+Inf\"}} 4")));
+    assert!(
+        text.contains(&format!("hycbf_http_request_duration_seconds_count{{method=\"POST\",{route}}} 4")),
+        "{text}"
+    );
+    assert!(
+        text.contains(&format!("hycbf_http_request_duration_seconds_bucket{{method=\"POST\",{route},le=\"+Inf\"}} 4"))
+    );
     assert!(text.contains("# TYPE hycbf_http_request_duration_seconds histogram"));
     assert!(text.contains("hycbf_jobs{status=\"succeeded\"} 1"), "{text}");
     assert!(text.contains("hycbf_jobs{status=\"running\"} 1"), "{text}");
@@ -758,11 +771,17 @@ async fn the_openapi_document_is_the_file_and_describes_every_route() {
     assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
     let paths = doc["paths"].as_object().unwrap();
     for (method, path) in service::ROUTES {
-        let op = &paths.get(*path).unwrap_or_else(|| panic!("{path} is not in the OpenAPI document"))[method.to_lowercase()];
+        let op =
+            &paths.get(*path).unwrap_or_else(|| panic!("{path} is not in the OpenAPI document"))[method.to_lowercase()];
         assert!(op.is_object(), "{method} {path} is not in the OpenAPI document");
         assert!(op["responses"].is_object(), "{method} {path} has no responses");
         // The router serves it: any answer but "no such route" or "method not allowed".
-        let concrete = path.replace("{id}", "nothing").replace("{mode}", "dry").replace("{from}", "dry").replace("{to}", "ice").replace("{kind}", "safe");
+        let concrete = path
+            .replace("{id}", "nothing")
+            .replace("{mode}", "dry")
+            .replace("{from}", "dry")
+            .replace("{to}", "ice")
+            .replace("{kind}", "safe");
         let req = srv.client.request(method.parse().unwrap(), srv.url(&concrete));
         let resp = req.send().await.unwrap();
         let status = resp.status().as_u16();

@@ -129,7 +129,9 @@ fn synth_stores_the_result_and_export_writes_loadable_grids() {
     let mut expected: Vec<String> = ["dry", "ice"]
         .iter()
         .flat_map(|m| ["initial", "local", "safe"].iter().map(move |k| format!("{m}.{k}.npy")))
-        .chain(["refined", "safe_switching", "unsafe_switching", "back_unsafe"].iter().map(|k| format!("dry-ice.{k}.npy")))
+        .chain(
+            ["refined", "safe_switching", "unsafe_switching", "back_unsafe"].iter().map(|k| format!("dry-ice.{k}.npy")),
+        )
         .chain(["report.json".to_string()])
         .collect();
     expected.sort();

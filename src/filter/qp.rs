@@ -11,21 +11,25 @@
 //! one closest to `u_nom` (the same QP with the constraints `a_k · u >= b_k - t*`).
 //!
 //! This module owns the numerics of that one problem: input validation, an exact solver without heap
-//! allocation for `m <= 3` controls and `K <= 8` constraints (a closed form for `m = 1`, an
-//! enumeration of active sets with a KKT check for `m = 2, 3`), the general path through clarabel,
-//! and the scale-aware tolerance that decides what "satisfied" means. It must not know what a CBF, a
-//! grid, a mode or JSON is: callers hand it plain slices. It never panics on user input, never
-//! returns NaN and never returns `u_nom` silently when that is not the answer.
+//! allocation for `m <= 3` controls and `K <= 8` constraints (a closed form for `m = 1`; for
+//! `m = 2, 3` a few primal active-set steps, backed by an enumeration of every active set with a KKT
+//! check, and an enumeration of the LP's vertices), the general path through clarabel, and the
+//! scale-aware tolerance that decides what "satisfied" means. Clarabel's interior-point answers are
+//! made exact where they can be: the QP's by projecting onto the active set clarabel found, the LP's
+//! t* by a dual certificate, whose face then gives stage 2. It must not know what a CBF, a grid, a
+//! mode or JSON is: callers hand it plain slices. It never panics on user input, never returns NaN
+//! and never returns `u_nom` silently when that is not the answer.
 //!
 //! Tolerance: constraint `k` counts as satisfied at `u` when `b_k - a_k · u <= tolerance(p, k)`, with
 //! `tolerance = REL_TOL * (|b_k| + sum_j |a_kj| max(|lo_j|, |hi_j|))`, so rows of very different
 //! scales (the ACC example has `a ~ 6e-4`, `b ~ 10`, `|u| <= 4856`) are judged alike. Every returned
 //! `u` lies in the box exactly.
 
+// Index loops over the tiny dense systems read like the mathematics they implement.
+#![allow(clippy::needless_range_loop)]
+
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
-};
+use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 
 /// Relative tolerance within which a constraint counts as satisfied (see [`tolerance`]).
 pub const REL_TOL: f64 = 1e-9;
@@ -50,13 +54,15 @@ const PIVOT_MIN: f64 = 1e-12;
 /// A dual certificate's t* is tried when it lies this far (relative to the rows' scale) below
 /// clarabel's own.
 const CERTIFICATE_BAND: f64 = 1e-3;
-/// Slack thresholds (in clarabel's units, where the box has size about 1) that guess the LP's
-/// active set besides the ratio test.
+/// Slack thresholds (in clarabel's units; for a bound, as a fraction of its box width) that widen
+/// the guess of the active set beyond the ratio test, tried in turn.
 const ACTIVE_SLACKS: [f64; 4] = [0.0, 1e-6, 1e-4, 1e-3];
 /// Clarabel's tolerances on its second, tight try.
 const TIGHT_TOL: f64 = 1e-13;
 /// Clarabel's unpolished QP answer is accepted within this multiple of the tolerance.
 const LOOSE_FACTOR: f64 = 1e3;
+/// Steps of the fast path's warm start before it falls back to enumeration.
+const WARM_STEPS: usize = 8;
 /// Stage 2's tolerance as a fraction of the usual one (see [`Shift`]).
 const STAGE_TWO_FACTOR: f64 = 1e-3;
 /// The precision of t*, relative to the largest row's scale: a few dozen ulps of round-off.
@@ -122,11 +128,7 @@ pub enum QpError {
         "{what} has {found} entries, but {expected} are needed \
          (m controls come from u_nom, K constraints from b, and a holds K rows of m)"
     )]
-    Dimension {
-        what: &'static str,
-        expected: usize,
-        found: usize,
-    },
+    Dimension { what: &'static str, expected: usize, found: usize },
     #[error("{what}[{index}] is not a finite number; every input of the filter QP must be finite")]
     NonFinite { what: &'static str, index: usize },
     #[error(
@@ -178,10 +180,7 @@ pub fn solve_clarabel(p: &BoxQp, u: &mut [f64]) -> Result<QpSolution, QpError> {
 /// Meant for a valid problem and `u` of length m; extra entries on either side are ignored.
 pub fn violation(p: &BoxQp, u: &[f64]) -> f64 {
     let m = u.len();
-    p.b.iter()
-        .enumerate()
-        .map(|(k, &b)| b - dot(row_of(p.a, m, k), u))
-        .fold(0.0, f64::max)
+    p.b.iter().enumerate().map(|(k, &b)| b - dot(row_of(p.a, m, k), u)).fold(0.0, f64::max)
 }
 
 /// The scale-aware tolerance of constraint `k`:
@@ -202,28 +201,14 @@ fn validate(p: &BoxQp, u: &[f64]) -> Result<(usize, usize), QpError> {
     if m == 0 {
         return Err(QpError::NoControls);
     }
-    let lengths = [
-        ("lo", m, p.lo.len()),
-        ("hi", m, p.hi.len()),
-        ("u", m, u.len()),
-        ("a", k.saturating_mul(m), p.a.len()),
-    ];
+    let lengths =
+        [("lo", m, p.lo.len()), ("hi", m, p.hi.len()), ("u", m, u.len()), ("a", k.saturating_mul(m), p.a.len())];
     for (what, expected, found) in lengths {
         if expected != found {
-            return Err(QpError::Dimension {
-                what,
-                expected,
-                found,
-            });
+            return Err(QpError::Dimension { what, expected, found });
         }
     }
-    let inputs = [
-        ("u_nom", p.u_nom),
-        ("lo", p.lo),
-        ("hi", p.hi),
-        ("a", p.a),
-        ("b", p.b),
-    ];
+    let inputs = [("u_nom", p.u_nom), ("lo", p.lo), ("hi", p.hi), ("a", p.a), ("b", p.b)];
     for (what, values) in inputs {
         for (index, &v) in values.iter().enumerate() {
             if !v.is_finite() {
@@ -242,9 +227,7 @@ fn validate(p: &BoxQp, u: &[f64]) -> Result<(usize, usize), QpError> {
 
 /// Row k of a row-major matrix with m columns; empty when out of range.
 fn row_of(a: &[f64], m: usize, k: usize) -> &[f64] {
-    k.checked_mul(m)
-        .and_then(|start| a.get(start..start.checked_add(m)?))
-        .unwrap_or(&[])
+    k.checked_mul(m).and_then(|start| a.get(start..start.checked_add(m)?)).unwrap_or(&[])
 }
 
 fn dot(x: &[f64], y: &[f64]) -> f64 {
@@ -266,20 +249,13 @@ fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
 }
 
 fn row_tolerance(a: &[f64], b: f64, lo: &[f64], hi: &[f64]) -> f64 {
-    let reach: f64 = a
-        .iter()
-        .zip(lo.iter().zip(hi))
-        .map(|(a, (l, h))| a.abs() * l.abs().max(h.abs()))
-        .sum();
+    let reach: f64 = a.iter().zip(lo.iter().zip(hi)).map(|(a, (l, h))| a.abs() * l.abs().max(h.abs())).sum();
     REL_TOL * (b.abs() + reach)
 }
 
 /// The size of the problem's controls: the largest bound or nominal entry in magnitude.
 fn control_scale(p: &BoxQp) -> f64 {
-    p.lo.iter()
-        .chain(p.hi)
-        .chain(p.u_nom)
-        .fold(0.0, |acc: f64, v| acc.max(v.abs()))
+    p.lo.iter().chain(p.hi).chain(p.u_nom).fold(0.0, |acc: f64, v| acc.max(v.abs()))
 }
 
 /// True when `u_nom` lies in the box exactly and satisfies every constraint within tolerance.
@@ -297,18 +273,12 @@ fn satisfies_all(p: &BoxQp, m: usize, k: usize, u: &[f64]) -> bool {
 
 /// The largest signed violation `max_k (b_k - a_k · u)` (negative when every row has slack).
 fn largest_violation(p: &BoxQp, m: usize, k: usize, u: &[f64]) -> f64 {
-    (0..k)
-        .map(|i| p.b[i] - dot(row_of(p.a, m, i), u))
-        .fold(f64::NEG_INFINITY, f64::max)
+    (0..k).map(|i| p.b[i] - dot(row_of(p.a, m, i), u)).fold(f64::NEG_INFINITY, f64::max)
 }
 
 fn unchanged(p: &BoxQp, u: &mut [f64], method: QpMethod) -> QpSolution {
     u.copy_from_slice(p.u_nom);
-    QpSolution {
-        status: QpStatus::Unchanged,
-        max_violation: violation(p, p.u_nom),
-        method,
-    }
+    QpSolution { status: QpStatus::Unchanged, max_violation: violation(p, p.u_nom), method }
 }
 
 /// Clamps `x` into the box, writes it to `u` and classifies it.
@@ -316,16 +286,8 @@ fn finish(p: &BoxQp, m: usize, k: usize, x: &[f64], u: &mut [f64], method: QpMet
     for j in 0..m {
         u[j] = clamp(x[j], p.lo[j], p.hi[j]);
     }
-    let status = if satisfies_all(p, m, k, u) {
-        QpStatus::Modified
-    } else {
-        QpStatus::Infeasible
-    };
-    QpSolution {
-        status,
-        max_violation: violation(p, u),
-        method,
-    }
+    let status = if satisfies_all(p, m, k, u) { QpStatus::Modified } else { QpStatus::Infeasible };
+    QpSolution { status, max_violation: violation(p, u), method }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -407,19 +369,11 @@ struct Shift {
 }
 
 impl Shift {
-    const NONE: Shift = Shift {
-        t: 0.0,
-        factor: 1.0,
-        absolute: 0.0,
-    };
+    const NONE: Shift = Shift { t: 0.0, factor: 1.0, absolute: 0.0 };
 
     /// Stage 2 at `t`, for rows whose values reach `row_scale` (see [`row_scale`]).
     fn stage_two(t: f64, row_scale: f64) -> Shift {
-        Shift {
-            t,
-            factor: STAGE_TWO_FACTOR,
-            absolute: T_STAR_REL * row_scale.max(t.abs()),
-        }
+        Shift { t, factor: STAGE_TWO_FACTOR, absolute: T_STAR_REL * row_scale.max(t.abs()) }
     }
 
     fn is_stage_two(&self) -> bool {
@@ -781,8 +735,8 @@ fn gauss(n: usize, mat: &mut [f64], rhs: &mut [f64], x: &mut [f64]) -> bool {
                 pivot = i;
             }
         }
-        // Not `<`: a NaN pivot must fail too.
-        if !(mat[pivot * n + col].abs() >= PIVOT_MIN) {
+        let size = mat[pivot * n + col].abs();
+        if size.is_nan() || size < PIVOT_MIN {
             return false;
         }
         if pivot != col {
@@ -841,11 +795,7 @@ const MAX_DIM: usize = MAX_M + 1;
 /// Solves a problem that is not unchanged; `None` means numerical trouble (clarabel takes over).
 fn solve_fast(p: &BoxQp, m: usize, k: usize, method: QpMethod, u: &mut [f64]) -> Option<QpSolution> {
     let scale = control_scale(p);
-    let feasible = if m == 1 {
-        closed_form(p, k, Shift::NONE)
-    } else {
-        active_set(p, m, k, Shift::NONE, scale)
-    };
+    let feasible = if m == 1 { closed_form(p, k, Shift::NONE) } else { active_set(p, m, k, Shift::NONE, scale) };
     if let Some(x) = feasible {
         let solution = finish(p, m, k, &x[..m], u, method);
         return (solution.status == QpStatus::Modified).then_some(solution);
@@ -893,18 +843,12 @@ fn closed_form(p: &BoxQp, k: usize, shift: Shift) -> Option<[f64; MAX_M]> {
 fn active_set(p: &BoxQp, m: usize, k: usize, shift: Shift, scale: f64) -> Option<[f64; MAX_M]> {
     let (mut a, mut c, mut tol) = ([0.0; MAX_K * MAX_M], [0.0; MAX_K], [0.0; MAX_K]);
     let len = qp_constraints(p, m, k, shift, &mut a, &mut c, &mut tol)?;
-    let cons = Constraints {
-        m,
-        a: &a[..len * m],
-        c: &c[..len],
-        tol: &tol[..len],
-    };
+    let cons = Constraints { m, a: &a[..len * m], c: &c[..len], tol: &tol[..len] };
     let mut slop = [0.0; MAX_M];
     cons.box_slop(BOX_REL * scale, &mut slop[..m]);
     let floor = -MULTIPLIER_REL * scale;
     let mut free = [0usize; MAX_M];
-    let (mut r, mut rc, mut norms, mut lam_raw) =
-        ([0.0; MAX_M * MAX_M], [0.0; MAX_M], [0.0; MAX_M], [0.0; MAX_M]);
+    let (mut r, mut rc, mut norms, mut lam_raw) = ([0.0; MAX_M * MAX_M], [0.0; MAX_M], [0.0; MAX_M], [0.0; MAX_M]);
     let (mut tri, mut q, mut square, mut delta) =
         ([0.0; MAX_M * MAX_M], [0.0; MAX_M * MAX_M], [0.0; MAX_M * MAX_M], [0.0; MAX_M]);
     let mut keep = [false; MAX_M];
@@ -922,6 +866,82 @@ fn active_set(p: &BoxQp, m: usize, k: usize, shift: Shift, scale: f64) -> Option
     };
     let mut bounds = [Bound::Free; MAX_M];
     let mut idx = [0usize; MAX_M];
+    let kkt = |lam: &[f64], mu: &[f64]| {
+        lam.iter().all(|&l| l >= floor) && (0..m).all(|j| p.lo[j] == p.hi[j] || mu[j] >= floor)
+    };
+    // Warm start: a few primal active-set steps from u_nom (add the most violated bound or row,
+    // release the most negative multiplier) find the usual answer in two or three solves.
+    let mut tight = 0;
+    for _ in 0..WARM_STEPS {
+        let (mut x, mut lam, mut mu) = ([0.0; MAX_M], [0.0; MAX_M], [0.0; MAX_M]);
+        let solved = solve_active(
+            &cons,
+            p.lo,
+            p.hi,
+            &bounds[..m],
+            &idx[..tight],
+            p.u_nom,
+            false,
+            &mut work,
+            &mut x[..m],
+            &mut lam[..tight],
+            &mut mu[..m],
+        );
+        if !solved {
+            break;
+        }
+        let mut clamped = x;
+        if kkt(&lam[..tight], &mu[..m]) && cons.admissible(p.lo, p.hi, &slop[..m], &mut clamped[..m]) {
+            return Some(clamped);
+        }
+        let row_worst = (0..tight).min_by(|&a, &b| lam[a].total_cmp(&lam[b])).filter(|&i| lam[i] < floor);
+        let bound_worst = (0..m)
+            .filter(|&j| bounds[j] != Bound::Free && p.lo[j] < p.hi[j])
+            .min_by(|&a, &b| mu[a].total_cmp(&mu[b]))
+            .filter(|&j| mu[j] < floor);
+        match (row_worst, bound_worst) {
+            (Some(i), Some(j)) if lam[i] <= mu[j] => {
+                idx.copy_within(i + 1..tight, i);
+                tight -= 1;
+                continue;
+            }
+            (Some(i), None) => {
+                idx.copy_within(i + 1..tight, i);
+                tight -= 1;
+                continue;
+            }
+            (_, Some(j)) => {
+                bounds[j] = Bound::Free;
+                continue;
+            }
+            (None, None) => {}
+        }
+        // The most violated bound (by distance) or row (by distance to its hyperplane).
+        let mut worst: Option<(f64, usize, bool)> = None;
+        for j in (0..m).filter(|&j| bounds[j] == Bound::Free) {
+            let excess = (p.lo[j] - x[j]).max(x[j] - p.hi[j]);
+            if excess > slop[j] && worst.is_none_or(|(w, _, _)| excess > w) {
+                worst = Some((excess, j, true));
+            }
+        }
+        for i in (0..len).filter(|i| !idx[..tight].contains(i)) {
+            let slack = cons.slack(i, &x[..m]);
+            let excess = -slack / norm2(cons.row(i));
+            if slack < -0.5 * cons.tol[i] && worst.is_none_or(|(w, _, _)| excess > w) {
+                worst = Some((excess, i, false));
+            }
+        }
+        let free = bounds[..m].iter().filter(|&&b| b == Bound::Free).count();
+        match worst {
+            Some((_, j, true)) => bounds[j] = if x[j] < p.lo[j] { Bound::Lower } else { Bound::Upper },
+            Some((_, i, false)) if tight < free => {
+                idx[tight] = i;
+                tight += 1;
+            }
+            _ => break,
+        }
+    }
+    bounds = [Bound::Free; MAX_M];
     let mut best: Option<(f64, [f64; MAX_M])> = None;
     let patterns = 3usize.pow(m as u32);
     for fixed in 0..=m {
@@ -951,9 +971,7 @@ fn active_set(p: &BoxQp, m: usize, k: usize, shift: Shift, scale: f64) -> Option
                     if solved && cons.admissible(p.lo, p.hi, &slop[..m], &mut x[..m]) {
                         let d = squared_distance(&x[..m], p.u_nom);
                         if best.is_none_or(|(best_d, _)| d < best_d) {
-                            let kkt = lam[..s].iter().all(|&l| l >= floor)
-                                && (0..m).all(|j| p.lo[j] == p.hi[j] || mu[j] >= floor);
-                            if kkt {
+                            if kkt(&lam[..s], &mu[..m]) {
                                 return Some(x);
                             }
                             best = Some((d, x));
@@ -1084,15 +1102,13 @@ fn clarabel_path(p: &BoxQp, m: usize, k: usize, u: &mut [f64]) -> Result<QpSolut
     for j in 0..m {
         x_lp[j] = clamp(x_lp[j], p.lo[j], p.hi[j]);
     }
-    // The largest violation at the LP's answer bounds t* from above. A dual certificate on the
-    // rows active there bounds it from below, and equals it when that active set is the optimal
-    // one; stage 2 is then feasible, which is what tells. Try the certificate first.
+    // The largest violation at the LP's answer bounds t* from above. The best dual certificate
+    // (over all rows, or those active there) bounds it from below and equals it when those rows
+    // include the optimal dual's; stage 2 is then feasible, which is what tells. Try it first.
     let t_upper = largest_violation(p, m, k, &x_lp).max(0.0);
     let band = CERTIFICATE_BAND * row_scale(p, k);
     let (t_exact, face) = match certified {
-        Some((t, face)) if t > 0.0 && t <= t_upper + band * REL_TOL && t >= t_upper - band => {
-            (Some(t), Some(face))
-        }
+        Some((t, face)) if t > 0.0 && t <= t_upper + band * REL_TOL && t >= t_upper - band => (Some(t), Some(face)),
         _ => (None, None),
     };
     // Every minimiser lies on the certificate's face: when the projection of u_nom onto it is
@@ -1126,12 +1142,7 @@ fn project_onto_face(p: &BoxQp, m: usize, k: usize, t: f64, face: &Face, scale: 
     let shift = Shift::stage_two(t, row_scale(p, k));
     let c: Vec<f64> = p.b.iter().map(|b| b - t).collect();
     let tol: Vec<f64> = (0..k).map(|i| shift.tol(tolerance(p, i))).collect();
-    let cons = Constraints {
-        m,
-        a: p.a,
-        c: &c,
-        tol: &tol,
-    };
+    let cons = Constraints { m, a: p.a, c: &c, tol: &tol };
     let mut slop = vec![0.0; m];
     cons.box_slop(BOX_REL * scale, &mut slop);
     // The face's tight rows may outnumber its free controls (a vertex where more rows meet than
@@ -1154,7 +1165,8 @@ fn project_onto_face(p: &BoxQp, m: usize, k: usize, t: f64, face: &Face, scale: 
         rows.clear();
         rows.extend(pick.iter().map(|&i| involving[i]));
         let mut work = heap.work();
-        let solved = solve_active(&cons, p.lo, p.hi, &face.bounds, &rows, p.u_nom, false, &mut work, &mut x, &mut lam, &mut mu);
+        let solved =
+            solve_active(&cons, p.lo, p.hi, &face.bounds, &rows, p.u_nom, false, &mut work, &mut x, &mut lam, &mut mu);
         if solved && cons.admissible(p.lo, p.hi, &slop, &mut x) {
             return Some(x);
         }
@@ -1175,18 +1187,9 @@ fn clarabel_settings(tight: bool) -> Result<clarabel::solver::DefaultSettings<f6
     let mut builder = DefaultSettingsBuilder::default();
     builder.verbose(false);
     if tight {
-        builder
-            .tol_gap_abs(TIGHT_TOL)
-            .tol_gap_rel(TIGHT_TOL)
-            .tol_feas(TIGHT_TOL)
-            .tol_ktratio(TIGHT_TOL)
-            .max_iter(400);
+        builder.tol_gap_abs(TIGHT_TOL).tol_gap_rel(TIGHT_TOL).tol_feas(TIGHT_TOL).tol_ktratio(TIGHT_TOL).max_iter(400);
     }
-    builder
-        .build()
-        .map_err(|e| QpError::Solver {
-            status: e.to_string(),
-        })
+    builder.build().map_err(|e| QpError::Solver { status: e.to_string() })
 }
 
 /// Dense row-major `nrows x ncols` to clarabel's CSC form, dropping zeros.
@@ -1322,9 +1325,7 @@ impl ConicRows {
             cones.push(SupportedConeT::NonnegativeConeT(n_ineq));
         }
         let mut solver = DefaultSolver::new(pmat, q, &a, &b, &cones, clarabel_settings(tight)?)
-            .map_err(|e| QpError::Solver {
-                status: e.to_string(),
-            })?;
+            .map_err(|e| QpError::Solver { status: e.to_string() })?;
         solver.solve();
         match solver.solution.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {
@@ -1339,9 +1340,7 @@ impl ConicRows {
                 }))
             }
             SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => Ok(None),
-            other => Err(QpError::Solver {
-                status: format!("{other:?}"),
-            }),
+            other => Err(QpError::Solver { status: format!("{other:?}") }),
         }
     }
 }
@@ -1355,12 +1354,7 @@ fn clarabel_qp(p: &BoxQp, m: usize, k: usize, shift: Shift, scale: f64) -> Resul
     let Some(len) = qp_constraints(p, m, k, shift, &mut a, &mut c, &mut tol) else {
         return Ok(None);
     };
-    let cons = Constraints {
-        m,
-        a: &a[..len * m],
-        c: &c[..len],
-        tol: &tol[..len],
-    };
+    let cons = Constraints { m, a: &a[..len * m], c: &c[..len], tol: &tol[..len] };
     let mut first_error = None;
     for unit in units(scale) {
         let mut conic = ConicRows::new(m);
@@ -1394,9 +1388,7 @@ fn clarabel_qp(p: &BoxQp, m: usize, k: usize, shift: Shift, scale: f64) -> Resul
         }
         return Ok(Some(sol.x));
     }
-    Err(first_error.unwrap_or(QpError::Solver {
-        status: "no formulation was tried".to_string(),
-    }))
+    Err(first_error.unwrap_or(QpError::Solver { status: "no formulation was tried".to_string() }))
 }
 
 /// The units clarabel's variables are measured in, in the order tried: the problem's own scale
@@ -1410,7 +1402,7 @@ fn units(scale: f64) -> impl Iterator<Item = f64> {
 /// The LP `min t  s.t.  a_k · u + t >= b_k, lo <= u <= hi` through clarabel: `(u, t)`, and the
 /// largest t* among the dual certificates of a few guesses of its active set (each a lower bound).
 /// Clarabel solves for `u / scale` and `t / row_scale`, numbers of order 1.
-fn clarabel_lp(p: &BoxQp, m: usize, k: usize) -> Result<(Vec<f64>, Option<(f64, Face)>), QpError> {
+fn clarabel_lp(p: &BoxQp, m: usize, k: usize) -> Result<(Vec<f64>, Option<Certified>), QpError> {
     let n = m + 1;
     let row_unit = match row_scale(p, k) {
         s if s > 0.0 => s,
@@ -1445,9 +1437,8 @@ fn clarabel_lp(p: &BoxQp, m: usize, k: usize) -> Result<(Vec<f64>, Option<(f64, 
         let sol = match conic.clone().solve(&pmat, &q, false) {
             Ok(Some(sol)) => unscale(sol),
             Ok(None) => {
-                first_error.get_or_insert(QpError::Solver {
-                    status: "PrimalInfeasible (min-max-violation LP)".to_string(),
-                });
+                first_error
+                    .get_or_insert(QpError::Solver { status: "PrimalInfeasible (min-max-violation LP)".to_string() });
                 continue;
             }
             Err(e) => {
@@ -1467,16 +1458,14 @@ fn clarabel_lp(p: &BoxQp, m: usize, k: usize) -> Result<(Vec<f64>, Option<(f64, 
         }
         return Ok((sol.x, None));
     }
-    Err(first_error.unwrap_or(QpError::Solver {
-        status: "no formulation was tried".to_string(),
-    }))
+    Err(first_error.unwrap_or(QpError::Solver { status: "no formulation was tried".to_string() }))
 }
 
 /// The best lower bound on t* from the dual vertices over the rows clarabel found active (over all
 /// rows when there are at most [`MAX_CERTIFIED_ROWS`]); it equals t* when the optimal dual's rows
 /// are among them. A row whose reduced cost is tiny next to the largest row's scale can fail the
 /// ratio test; the slack thresholds catch it.
-fn certify(p: &BoxQp, m: usize, k: usize, sol: &ConicSolution) -> Option<(f64, Face)> {
+fn certify(p: &BoxQp, m: usize, k: usize, sol: &ConicSolution) -> Option<Certified> {
     if k <= MAX_CERTIFIED_ROWS {
         let all: Vec<usize> = (0..k).collect();
         return dual_vertex_bound(p, m, &all);
@@ -1499,14 +1488,7 @@ fn certify(p: &BoxQp, m: usize, k: usize, sol: &ConicSolution) -> Option<(f64, F
 /// admissible projection of `x0` whose multipliers pass the KKT check. Guesses are the ratio test,
 /// then ever larger slack thresholds; `None` when none yields a KKT point.
 #[allow(clippy::too_many_arguments)]
-fn polish(
-    cons: &Constraints,
-    lo: &[f64],
-    hi: &[f64],
-    x0: &[f64],
-    sol: &ConicSolution,
-    scale: f64,
-) -> Option<Vec<f64>> {
+fn polish(cons: &Constraints, lo: &[f64], hi: &[f64], x0: &[f64], sol: &ConicSolution, scale: f64) -> Option<Vec<f64>> {
     let m = cons.m;
     let mut slop = vec![0.0; m];
     cons.box_slop(BOX_REL * scale, &mut slop);
@@ -1536,9 +1518,8 @@ fn polish(
             .collect();
         // So is a row that clarabel's answer violates: a reduced-accuracy answer can sit
         // outside a row that binds.
-        let rows: Vec<usize> = (0..cons.len())
-            .filter(|&i| active[i] || cons.slack(i, &sol.x) < -0.5 * cons.tol[i])
-            .collect();
+        let rows: Vec<usize> =
+            (0..cons.len()).filter(|&i| active[i] || cons.slack(i, &sol.x) < -0.5 * cons.tol[i]).collect();
         let members = guessed.len() + rows.len();
         if members > MAX_CERTIFIED_ROWS {
             continue;
@@ -1560,9 +1541,8 @@ fn polish(
                 let s = g.len();
                 let solved =
                     solve_active(cons, lo, hi, &bounds, &g, x0, false, &mut work, &mut x, &mut lam[..s], &mut mu);
-                let kkt = solved
-                    && lam[..s].iter().all(|&l| l >= floor)
-                    && (0..m).all(|j| lo[j] == hi[j] || mu[j] >= floor);
+                let kkt =
+                    solved && lam[..s].iter().all(|&l| l >= floor) && (0..m).all(|j| lo[j] == hi[j] || mu[j] >= floor);
                 if kkt && cons.admissible(lo, hi, &slop, &mut x) {
                     return Some(x);
                 }
@@ -1581,8 +1561,8 @@ fn polish(
 /// A vertex of those weights is supported on s rows with `w_j = 0` on s - 1 free controls: solve
 /// that square system for each choice and keep the largest bound. `None` when no choice yields
 /// non-negative weights.
-fn dual_vertex_bound(p: &BoxQp, m: usize, g: &[usize]) -> Option<(f64, Face)> {
-    let mut best: Option<(f64, Face)> = None;
+fn dual_vertex_bound(p: &BoxQp, m: usize, g: &[usize]) -> Option<Certified> {
+    let mut best: Option<Certified> = None;
     let mut rows = Vec::new();
     let mut free = Vec::new();
     let mut involved = Vec::new();
@@ -1626,10 +1606,13 @@ struct Face {
     bounds: Vec<Bound>,
 }
 
+/// A certified lower bound on t* and the face its certificate describes.
+type Certified = (f64, Face);
+
 /// One dual vertex: weights on `rows` with `sum mu = 1` and `w_j = 0` on the `free` controls
 /// (one fewer than the rows), the lower bound on t* they prove and the face they describe. `None`
 /// when the system is singular or a weight is negative.
-fn dual_vertex(p: &BoxQp, m: usize, rows: &[usize], free: &[usize]) -> Option<(f64, Face)> {
+fn dual_vertex(p: &BoxQp, m: usize, rows: &[usize], free: &[usize]) -> Option<Certified> {
     let n = rows.len();
     let mut mat = vec![0.0; n * n];
     let mut rhs = vec![0.0; n];

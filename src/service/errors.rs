@@ -159,7 +159,13 @@ impl ApiError {
             }
             E::Internal(detail) => {
                 tracing::error!(error = %detail, "internal error");
-                (StatusCode::INTERNAL_SERVER_ERROR, "internal".into(), "internal error; see the server's log".into(), None, None)
+                (
+                    StatusCode::INTERNAL_SERVER_ERROR,
+                    "internal".into(),
+                    "internal error; see the server's log".into(),
+                    None,
+                    None,
+                )
             }
         }
     }

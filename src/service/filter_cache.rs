@@ -127,7 +127,8 @@ impl FilterCache {
         let mut entries = self.entries.write().unwrap_or_else(|e| e.into_inner());
         let mut used: usize = entries.values().map(|e| e.bytes).sum();
         while used + bytes > self.budget && !entries.is_empty() {
-            let oldest = entries.iter().min_by_key(|(_, e)| e.last_used.load(Ordering::Relaxed)).map(|(k, _)| k.clone());
+            let oldest =
+                entries.iter().min_by_key(|(_, e)| e.last_used.load(Ordering::Relaxed)).map(|(k, _)| k.clone());
             let Some(k) = oldest else { break };
             if let Some(e) = entries.remove(&k) {
                 used -= e.bytes;

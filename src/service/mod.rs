@@ -148,8 +148,13 @@ pub fn router(app: AppState) -> Router {
         .layer(DefaultBodyLimit::max(limit))
         .layer(axum::middleware::from_fn_with_state(app.clone(), track))
         .layer(tower_http::trace::TraceLayer::new_for_http().make_span_with(|req: &Request| {
-            let route = req.extensions().get::<MatchedPath>().map(|m| m.as_str().to_string()).unwrap_or_default();
-            tracing::debug_span!("request", method = %req.method(), route = %route, path = %req.uri().path())
+            // Field values are evaluated only when the span is enabled (debug level).
+            tracing::debug_span!(
+                "request",
+                method = %req.method(),
+                route = req.extensions().get::<MatchedPath>().map(MatchedPath::as_str).unwrap_or(""),
+                path = %req.uri().path()
+            )
         }))
         .with_state(app)
 }
@@ -184,7 +189,13 @@ pub async fn render_metrics(app: &AppState) -> Result<String, StoreError> {
         "Jobs running in this process.",
         &[(String::new(), app.jobs.running_here() as f64)],
     );
-    family(&mut out, "hycbf_workers", "gauge", "Size of the worker pool.", &[(String::new(), app.jobs.workers() as f64)]);
+    family(
+        &mut out,
+        "hycbf_workers",
+        "gauge",
+        "Size of the worker pool.",
+        &[(String::new(), app.jobs.workers() as f64)],
+    );
     let c = app.jobs.counters();
     let ld = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed) as f64;
     family(
@@ -208,8 +219,20 @@ pub async fn render_metrics(app: &AppState) -> Result<String, StoreError> {
     );
     let (entries, bytes) = app.filters.usage();
     let fc = &app.filters.counters;
-    family(&mut out, "hycbf_filter_cache_entries", "gauge", "Safety filters held in memory.", &[(String::new(), entries as f64)]);
-    family(&mut out, "hycbf_filter_cache_bytes", "gauge", "Bytes held by the in-memory filters.", &[(String::new(), bytes as f64)]);
+    family(
+        &mut out,
+        "hycbf_filter_cache_entries",
+        "gauge",
+        "Safety filters held in memory.",
+        &[(String::new(), entries as f64)],
+    );
+    family(
+        &mut out,
+        "hycbf_filter_cache_bytes",
+        "gauge",
+        "Bytes held by the in-memory filters.",
+        &[(String::new(), bytes as f64)],
+    );
     family(
         &mut out,
         "hycbf_filter_cache_budget_bytes",
@@ -217,9 +240,27 @@ pub async fn render_metrics(app: &AppState) -> Result<String, StoreError> {
         "Memory budget of the in-memory filters.",
         &[(String::new(), app.filters.budget() as f64)],
     );
-    family(&mut out, "hycbf_filter_cache_hits_total", "counter", "Filter lookups served from memory.", &[(String::new(), ld(&fc.hits))]);
-    family(&mut out, "hycbf_filter_cache_misses_total", "counter", "Filter lookups that went to the store.", &[(String::new(), ld(&fc.misses))]);
-    family(&mut out, "hycbf_filter_cache_loads_total", "counter", "Filters built from the store.", &[(String::new(), ld(&fc.loads))]);
+    family(
+        &mut out,
+        "hycbf_filter_cache_hits_total",
+        "counter",
+        "Filter lookups served from memory.",
+        &[(String::new(), ld(&fc.hits))],
+    );
+    family(
+        &mut out,
+        "hycbf_filter_cache_misses_total",
+        "counter",
+        "Filter lookups that went to the store.",
+        &[(String::new(), ld(&fc.misses))],
+    );
+    family(
+        &mut out,
+        "hycbf_filter_cache_loads_total",
+        "counter",
+        "Filters built from the store.",
+        &[(String::new(), ld(&fc.loads))],
+    );
     family(
         &mut out,
         "hycbf_filter_cache_evictions_total",

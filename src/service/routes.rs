@@ -209,7 +209,8 @@ pub async fn delete_job(State(app): State<AppState>, Path(id): Path<String>) -> 
             app.jobs.cancel(&id, CancelReason::User);
             let started = Instant::now();
             loop {
-                let job = app.store.job(&id).await?.ok_or_else(|| ApiError::NotFound(format!("there is no job {id}")))?;
+                let job =
+                    app.store.job(&id).await?.ok_or_else(|| ApiError::NotFound(format!("there is no job {id}")))?;
                 if job.status != JobStatus::Running {
                     tracing::info!(job_id = %id, status = %job.status, "running job stopped on request");
                     return Ok(json(StatusCode::OK, &views::job_doc(&job)));
@@ -242,7 +243,8 @@ async fn require_succeeded(app: &AppState, id: &str) -> Result<(), ApiError> {
 pub async fn list_grids(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     require_succeeded(&app, &id).await?;
     let grids = app.store.grid_list(&id).await?;
-    let list = views::GridList { automaton_id: id.clone(), grids: grids.iter().map(|m| views::grid_doc(&id, m)).collect() };
+    let list =
+        views::GridList { automaton_id: id.clone(), grids: grids.iter().map(|m| views::grid_doc(&id, m)).collect() };
     Ok(json(StatusCode::OK, &list))
 }
 
@@ -353,7 +355,11 @@ pub async fn filter_batch(
     Ok(resp)
 }
 
-pub async fn simulate(State(app): State<AppState>, Path(id): Path<String>, body: JsonBody) -> Result<Response, ApiError> {
+pub async fn simulate(
+    State(app): State<AppState>,
+    Path(id): Path<String>,
+    body: JsonBody,
+) -> Result<Response, ApiError> {
     let filter = app.filters.get(&app.store, &id).await?;
     let req: SimulateRequest = parse_body(&body.0)?;
     let resp = tokio::task::spawn_blocking(move || wire::simulate(&filter, &req))

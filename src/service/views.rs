@@ -104,7 +104,11 @@ pub fn links(id: &str, job_id: Option<&str>) -> Links {
     }
 }
 
-pub fn automaton_doc(a: &AutomatonRecord, job: Option<&JobRecord>, report: Option<&str>) -> Result<AutomatonDoc, StoreError> {
+pub fn automaton_doc(
+    a: &AutomatonRecord,
+    job: Option<&JobRecord>,
+    report: Option<&str>,
+) -> Result<AutomatonDoc, StoreError> {
     let spec: Value = serde_json::from_str(&a.spec)
         .map_err(|e| StoreError::CorruptRecord { what: format!("the spec of {}", a.id), reason: e.to_string() })?;
     let report = report
