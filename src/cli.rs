@@ -90,9 +90,10 @@ pub struct ServeArgs {
     /// Threads the solver uses, shared by running jobs (default: all cores).
     #[arg(long, env = "HYCBF_SOLVER_THREADS")]
     pub solver_threads: Option<usize>,
-    /// Nice value added to solver threads so HTTP requests keep priority (0 to disable).
-    #[arg(long, env = "HYCBF_SOLVER_NICE", default_value_t = 10)]
-    pub solver_nice: i32,
+    /// Scheduling of the solver threads: `idle` (Linux SCHED_IDLE: requests always come first),
+    /// a nice value 1-19, or `normal`.
+    #[arg(long, env = "HYCBF_SOLVER_PRIORITY", default_value = "idle")]
+    pub solver_priority: jobs::SolverPriority,
     /// Threads answering HTTP requests (default: all cores).
     #[arg(long, env = "HYCBF_HTTP_THREADS")]
     pub http_threads: Option<usize>,
@@ -165,8 +166,12 @@ impl CliError {
 fn init_logging(filter: &str) {
     let filter =
         tracing_subscriber::EnvFilter::try_new(filter).unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ =
-        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_target(false)
+        .try_init();
 }
 
 /// Runs a parsed command line; the exit code follows the module comment.
@@ -232,7 +237,7 @@ async fn serve(db: &Path, args: ServeArgs) -> Result<(), CliError> {
     if let Some(t) = args.solver_threads {
         jobs.solver_threads = t.max(1);
     }
-    jobs.solver_nice = args.solver_nice;
+    jobs.solver_priority = args.solver_priority;
     jobs.stale_after = Duration::from_secs(args.job_stale_secs.max(1));
     config.jobs = jobs;
     config.filter_cache_bytes = args.filter_cache_mb.saturating_mul(1 << 20);

@@ -33,11 +33,12 @@ pub fn acc_scenario(controller: ControllerDoc) -> SimulateRequest {
     }
 }
 
-/// The Dubins scenario: on dry ground west of the obstacles, heading for (18, 5) at 3 m/s.
+/// The Dubins scenario: on dry ground between the obstacles at 3.9 m/s, heading down towards the
+/// wet ground and the second obstacle, nominally steering for (18, 5) and cruising at 3 m/s.
 pub fn dubins_scenario(controller: ControllerDoc) -> SimulateRequest {
     SimulateRequest {
         mode: "dry".into(),
-        state: vec![-2.0, 4.0, 0.0, 2.0],
+        state: vec![7.0, 10.0, -1.2, 3.9],
         controller,
         nominal: vec![
             "2*atan2(sin(atan2(5 - y, 18 - x) - theta), cos(atan2(5 - y, 18 - x) - theta))".into(),
@@ -214,4 +215,41 @@ pub fn figures(
         written.push(file.display().to_string());
     }
     Ok(written)
+}
+
+/// The whole demo: obtains each case's synthesis through `obtain` (the command line stores it in
+/// SQLite like a POST would), simulates the three controllers, prints the table and writes the
+/// figures into `out`. Returns the text it printed.
+pub fn run_with(
+    obtain: &mut dyn FnMut(&Automaton) -> Result<Synthesis, String>,
+    out: &Path,
+) -> Result<String, String> {
+    let mut text = String::new();
+    let mut rows = Vec::new();
+    let mut files = Vec::new();
+    for (case, spec, scenario, plane) in [
+        ("acc", ACC_SPEC, acc_scenario as fn(ControllerDoc) -> SimulateRequest, (1usize, 2usize)),
+        ("dubins", DUBINS_SPEC, dubins_scenario as fn(ControllerDoc) -> SimulateRequest, (0, 1)),
+    ] {
+        let aut = Automaton::from_json(spec.as_bytes()).map_err(|e| format!("{case}: {e}"))?;
+        let synthesis = obtain(&aut)?;
+        let checks = &synthesis.report.theorem2;
+        let _ = writeln!(
+            text,
+            "{case}: {} grid points, synthesis {:.1} s, Theorem 2 {}",
+            synthesis.report.grid_points,
+            synthesis.report.seconds,
+            if checks.holds { "holds" } else { "does not hold on every node (see the report)" }
+        );
+        let filter = SafetyFilter::new(aut.clone(), &synthesis, crate::filter::FilterConfig::default());
+        let case_rows = run_case(if case == "acc" { "acc" } else { "dubins" }, &filter, scenario)?;
+        files.extend(figures(case, &aut, &synthesis, &case_rows, plane, out)?);
+        rows.extend(case_rows);
+    }
+    let _ = writeln!(text, "\n{}", table(&rows));
+    let _ = writeln!(text, "figures written to {}:", out.display());
+    for f in files {
+        let _ = writeln!(text, "  {f}");
+    }
+    Ok(text)
 }

@@ -108,8 +108,8 @@ pub struct JobConfig {
     pub workers: usize,
     /// Threads of the solver pool shared by the workers.
     pub solver_threads: usize,
-    /// Nice value added to the solver threads (0 keeps the process's priority).
-    pub solver_nice: i32,
+    /// The scheduling priority of the solver threads.
+    pub solver_priority: SolverPriority,
     pub synthesizer: Synthesizer,
     /// How often a running job writes its progress and heartbeat (and looks for a cancel request).
     pub heartbeat: Duration,
@@ -126,7 +126,7 @@ impl std::fmt::Debug for JobConfig {
         f.debug_struct("JobConfig")
             .field("workers", &self.workers)
             .field("solver_threads", &self.solver_threads)
-            .field("solver_nice", &self.solver_nice)
+            .field("solver_priority", &self.solver_priority)
             .field("heartbeat", &self.heartbeat)
             .field("stale_after", &self.stale_after)
             .field("poll", &self.poll)
@@ -146,7 +146,7 @@ impl Default for JobConfig {
         JobConfig {
             workers: cores.saturating_sub(1).max(1),
             solver_threads: cores,
-            solver_nice: 10,
+            solver_priority: SolverPriority::Idle,
             synthesizer: default_synthesizer(),
             heartbeat: Duration::from_secs(1),
             stale_after: Duration::from_secs(5),
@@ -198,7 +198,7 @@ pub struct JobPool {
 impl JobPool {
     /// Starts the workers and the reaper on the current tokio runtime.
     pub fn start(store: Store, config: JobConfig) -> JobPool {
-        let solver_pool = build_solver_pool(config.solver_threads, config.solver_nice);
+        let solver_pool = build_solver_pool(config.solver_threads, config.solver_priority);
         let (stopping, _) = watch::channel(false);
         let shared = Arc::new(PoolShared {
             store,
@@ -272,11 +272,38 @@ impl JobPool {
     }
 }
 
-fn build_solver_pool(threads: usize, nice: i32) -> Option<Arc<rayon::ThreadPool>> {
+/// How the solver threads are scheduled against the HTTP threads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SolverPriority {
+    /// As every other thread of the process.
+    Normal,
+    /// A nice value added to the solver threads (1 to 19).
+    Nice(i32),
+    /// Linux `SCHED_IDLE`: the solver runs only on cores nothing else wants, and a request's thread
+    /// preempts it at once. Sustained full load on every core stalls jobs until the load drops.
+    Idle,
+}
+
+impl std::str::FromStr for SolverPriority {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "idle" => Ok(SolverPriority::Idle),
+            "normal" => Ok(SolverPriority::Normal),
+            n => match n.parse::<i32>() {
+                Ok(0) => Ok(SolverPriority::Normal),
+                Ok(k) if (1..=19).contains(&k) => Ok(SolverPriority::Nice(k)),
+                _ => Err(format!("expected `idle`, `normal` or a nice value from 1 to 19, got `{s}`")),
+            },
+        }
+    }
+}
+
+fn build_solver_pool(threads: usize, priority: SolverPriority) -> Option<Arc<rayon::ThreadPool>> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads.max(1))
         .thread_name(|i| format!("hycbf-solver-{i}"))
-        .start_handler(move |_| lower_thread_priority(nice))
+        .start_handler(move |_| set_thread_priority(priority))
         .build();
     match pool {
         Ok(p) => Some(Arc::new(p)),
@@ -287,17 +314,28 @@ fn build_solver_pool(threads: usize, nice: i32) -> Option<Arc<rayon::ThreadPool>
     }
 }
 
-/// Raises the calling thread's nice value (Linux: nice values are per thread).
-fn lower_thread_priority(nice: i32) {
-    if nice <= 0 {
-        return;
-    }
+/// Lowers the calling thread's scheduling priority (Linux: per thread; elsewhere a no-op).
+fn set_thread_priority(priority: SolverPriority) {
     #[cfg(target_os = "linux")]
-    // SAFETY: gettid and setpriority have no memory-safety preconditions.
+    // SAFETY: gettid, setpriority and sched_setscheduler have no memory-safety preconditions;
+    // the parameter struct lives across the call.
     unsafe {
-        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
-        libc::setpriority(libc::PRIO_PROCESS, tid, nice);
+        let tid = libc::syscall(libc::SYS_gettid) as libc::pid_t;
+        match priority {
+            SolverPriority::Normal => {}
+            SolverPriority::Nice(n) => {
+                libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, n);
+            }
+            SolverPriority::Idle => {
+                let param = libc::sched_param { sched_priority: 0 };
+                if libc::sched_setscheduler(tid, libc::SCHED_IDLE, &param) != 0 {
+                    libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 19);
+                }
+            }
+        }
     }
+    #[cfg(not(target_os = "linux"))]
+    let _ = priority;
 }
 
 async fn worker_loop(shared: Arc<PoolShared>, worker: usize) {

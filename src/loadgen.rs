@@ -29,8 +29,8 @@ pub struct LoadArgs {
     /// The mode the queries are in (default: the spec's first mode with a transition).
     #[arg(long)]
     pub mode: Option<String>,
-    /// Concurrent keep-alive connections for /filter.
-    #[arg(long, default_value_t = 32)]
+    /// Concurrent keep-alive connections for /filter (each with one request in flight).
+    #[arg(long, default_value_t = 8)]
     pub connections: usize,
     /// Seconds of /filter load per phase.
     #[arg(long, default_value_t = 10.0)]

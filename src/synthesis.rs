@@ -258,26 +258,40 @@ pub fn synthesize(
         check_dynamics(grid, mode)?;
     }
 
-    // Step 1: local CBFs.
+    // Step 1: local CBFs, the modes in parallel.
+    let mut refine_slots = vec![None; aut.modes.len()];
+    for (slot, q) in aut.modes.iter().enumerate().filter(|(_, m)| m.refine_cbf).map(|(q, _)| q).enumerate() {
+        refine_slots[q] = Some(slot);
+    }
+    let step1: Vec<Result<(ModeGrids, Option<SolveSummary>), SynthesisError>> = {
+        use rayon::prelude::*;
+        aut.modes
+            .par_iter()
+            .enumerate()
+            .map(|(q, mode)| {
+                let initial = grid.sample(|x| mode.cbf.eval(x));
+                check_finite(grid, &initial, &mode.name, "cbf")?;
+                match (mode.refine_cbf, refine_slots[q]) {
+                    (true, Some(slot)) => {
+                        let constraint = mode.constraint.as_ref().expect("validated: refine_cbf has a constraint");
+                        let target = grid.sample(|x| constraint.eval(x));
+                        check_finite(grid, &target, &mode.name, "constraint")?;
+                        let stage = format!("refine {}", mode.name);
+                        let (local, report) =
+                            run_solve(aut, mode, &initial, &target, &stage, slot, &tracker, on_progress, cancel)?;
+                        Ok((ModeGrids { initial, local, safe: Vec::new() }, Some(SolveSummary::from(&report))))
+                    }
+                    _ => Ok((ModeGrids { local: initial.clone(), initial, safe: Vec::new() }, None)),
+                }
+            })
+            .collect()
+    };
     let mut modes = Vec::with_capacity(aut.modes.len());
     let mut refinements = Vec::with_capacity(aut.modes.len());
-    let mut slot = 0;
-    for mode in &aut.modes {
-        let initial = grid.sample(|x| mode.cbf.eval(x));
-        check_finite(grid, &initial, &mode.name, "cbf")?;
-        if mode.refine_cbf {
-            let constraint = mode.constraint.as_ref().expect("validated: refine_cbf has a constraint");
-            let target = grid.sample(|x| constraint.eval(x));
-            check_finite(grid, &target, &mode.name, "constraint")?;
-            let stage = format!("refine {}", mode.name);
-            let (local, report) = run_solve(aut, mode, &initial, &target, &stage, slot, &tracker, on_progress, cancel)?;
-            slot += 1;
-            refinements.push(Some(SolveSummary::from(&report)));
-            modes.push(ModeGrids { initial, local, safe: Vec::new() });
-        } else {
-            refinements.push(None);
-            modes.push(ModeGrids { local: initial.clone(), initial, safe: Vec::new() });
-        }
+    for r in step1 {
+        let (g, rep) = r?;
+        modes.push(g);
+        refinements.push(rep);
     }
 
     // Step 2: every transition, in parallel where cores allow.

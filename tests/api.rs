@@ -25,6 +25,9 @@ fn small_acc(name: &str) -> Value {
     v
 }
 
+/// An edit that breaks a spec.
+type Edit = Box<dyn Fn(&mut Value)>;
+
 /// What the injected synthesizer does, by spec name prefix:
 /// `gate-` waits for `gate` then synthesises; `slow-` reports progress until cancelled;
 /// `panic-` panics; anything else synthesises at once. `calls` counts every run.
@@ -82,7 +85,7 @@ fn test_config(db: &Path, synth: &TestSynth) -> ServiceConfig {
     c.jobs = JobConfig {
         workers: 1,
         solver_threads: 2,
-        solver_nice: 0,
+        solver_priority: hycbf::jobs::SolverPriority::Normal,
         synthesizer: synth.synthesizer(),
         heartbeat: Duration::from_millis(200),
         stale_after: Duration::from_secs(2),
@@ -290,7 +293,7 @@ async fn invalid_specs_are_422_with_path_and_kind() {
     let synth = TestSynth::default();
     let srv = Server::start(&synth, |_| {}).await;
     let base = small_acc("broken");
-    let cases: Vec<(Box<dyn Fn(&mut Value)>, &str, &str)> = vec![
+    let cases: Vec<(Edit, &str, &str)> = vec![
         (Box::new(|v| v["modes"][0]["f"][1] = json!("-(0.1 + 5*w)/m")), "/modes/0/f/1", "unknown_name"),
         (Box::new(|v| v["modes"][1]["g"] = json!([["0"], ["1/m"]])), "/modes/1/g", "dimension"),
         (Box::new(|v| v["transitions"][0]["to"] = json!("snow")), "/transitions/0/to", "unknown_mode"),

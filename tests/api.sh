@@ -8,22 +8,19 @@
 # finish, and stops the server with SIGTERM. Prints "api.sh: N passed, M failed"; exits non-zero
 # on any failure.
 #
-# The binary is $HYCBF_BIN, else target/release/hycbf if built, else target/debug/hycbf (built
-# here if missing). With the dev profile the ACC example takes a few seconds; the script's long
-# jobs use a finer copy of it (about 10 s in the dev profile, 2 s in release).
+# The binary is $HYCBF_BIN, else the dev-profile target/debug/hycbf (built here if out of date).
+# With the dev profile the ACC example takes about 3 s and the script's longer jobs (a finer copy
+# of it) about 10 s; the whole script takes 15-30 s. HYCBF_BIN=target/release/hycbf works too.
 
 set -u -o pipefail
 
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 if [[ -n "${HYCBF_BIN:-}" ]]; then
     BIN=$HYCBF_BIN
-elif [[ -x "$ROOT/target/release/hycbf" ]]; then
-    BIN=$ROOT/target/release/hycbf
 else
+    # The dev-profile binary, brought up to date (a no-op after `cargo test`).
+    (cd "$ROOT" && cargo build --quiet --bin hycbf) || { echo "api.sh: cannot build hycbf"; exit 1; }
     BIN=$ROOT/target/debug/hycbf
-    if [[ ! -x "$BIN" ]]; then
-        (cd "$ROOT" && cargo build --quiet --bin hycbf) || { echo "api.sh: cannot build hycbf"; exit 1; }
-    fi
 fi
 for tool in curl jq; do
     command -v "$tool" >/dev/null || { echo "api.sh: $tool is required"; exit 1; }

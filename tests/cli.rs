@@ -30,6 +30,9 @@ fn small_acc(name: &str) -> Value {
     v
 }
 
+/// An edit that breaks a spec.
+type Edit = Box<dyn Fn(&mut Value)>;
+
 fn write_json(dir: &Path, name: &str, v: &Value) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, serde_json::to_string_pretty(v).unwrap()).unwrap();
@@ -65,7 +68,7 @@ fn validate_reports_spec_errors_with_their_path_and_exit_2() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("unused.db");
     let base = small_acc("broken");
-    let cases: Vec<(&str, Box<dyn Fn(&mut Value)>, &str, &str)> = vec![
+    let cases: Vec<(&str, Edit, &str, &str)> = vec![
         ("unknown name", Box::new(|v| v["modes"][0]["f"][1] = json!("-(0.1 + 5*w)/m")), "/modes/0/f/1", "`w`"),
         ("wrong rows", Box::new(|v| v["modes"][1]["g"] = json!([["0"], ["1/m"]])), "/modes/1/g", ""),
         ("unknown mode", Box::new(|v| v["transitions"][0]["from"] = json!("snow")), "/transitions/0/from", "snow"),

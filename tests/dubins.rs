@@ -1,8 +1,7 @@
 //! Closed-loop safety on the paper's extended Dubins car: on wet ground the car cannot turn as
 //! sharply, so local CBFs alone collide with the obstacle beyond the switch; the switch-aware
-//! refined CBFs do not. The full 50 x 50 x 41 x 20 example is slow in the test profile, so it is
-//! `#[ignore]`d and run by `cargo test --release --test dubins -- --ignored`; a coarser grid of the
-//! same problem runs in every test run.
+//! refined CBFs do not. The full 50 x 50 x 41 x 20 example takes about a minute even in a release
+//! build, so it is `#[ignore]`d and run by `cargo test --release --test dubins -- --ignored`.
 
 use std::sync::atomic::AtomicBool;
 
@@ -35,6 +34,9 @@ fn check(spec: &str) {
         .map(|(t, _)| *t);
     assert!(first_hit.is_some_and(|t| t > t_switch), "the collision must come after the switch");
     assert!(!aware.metrics.violated, "switch-aware must not collide");
+    assert!(!unaware.switches[0].in_safe_switching_set);
+    assert!(aware.switches.iter().all(|s| s.in_safe_switching_set && s.h_next >= 0.0));
+    assert!(aware.metrics.stopped, "switch-aware must still reach the goal");
 }
 
 #[test]

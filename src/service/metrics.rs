@@ -49,10 +49,13 @@ impl RouteMetrics {
     }
 }
 
+/// The metrics of one route template, per method.
+type ByMethod = Vec<(Method, Arc<RouteMetrics>)>;
+
 /// All request metrics of a server.
 #[derive(Default)]
 pub struct Metrics {
-    routes: RwLock<HashMap<String, Vec<(Method, Arc<RouteMetrics>)>>>,
+    routes: RwLock<HashMap<String, ByMethod>>,
 }
 
 impl Metrics {
