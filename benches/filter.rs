@@ -3,7 +3,7 @@
 
 use std::sync::atomic::AtomicBool;
 
-use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use criterion::{black_box, criterion_group, Criterion};
 use hycbf::filter::qp::{self, BoxQp};
 use hycbf::filter::{CbfChoice, FilterOutput, Query};
 use hycbf::{synthesize, Automaton, FilterConfig, SafetyFilter};
@@ -65,5 +65,32 @@ fn bench(c: &mut Criterion) {
     }
 }
 
+/// Median and 99th percentile of single queries timed one by one (criterion reports means and
+/// medians of batches, not tails).
+fn percentiles() {
+    let state = [50.0, 24.0, 70.0];
+    let u_nom = [3000.0];
+    for k in 1..=3 {
+        let f = acc_with_surfaces(k);
+        let mut out = FilterOutput::with_controls(1);
+        let mut ns = Vec::with_capacity(200_000);
+        for i in 0..200_000 {
+            let s = [state[0] + (i % 40) as f64, state[1] + (i % 13) as f64 * 0.3, state[2]];
+            let q = Query { mode: 0, state: &s, u_nom: &u_nom, next: None, choice: CbfChoice::SwitchAware };
+            let t = std::time::Instant::now();
+            f.filter(black_box(&q), &mut out).unwrap();
+            ns.push(t.elapsed().as_nanos() as u64);
+        }
+        ns.sort_unstable();
+        let at = |p: f64| ns[((ns.len() as f64 - 1.0) * p) as usize];
+        println!("filter/acc_m1_constraints{k} single queries: p50 {} ns, p99 {} ns, p99.9 {} ns", at(0.5), at(0.99), at(0.999));
+    }
+}
+
 criterion_group!(benches, bench);
-criterion_main!(benches);
+
+fn main() {
+    benches();
+    percentiles();
+    Criterion::default().configure_from_args().final_summary();
+}

@@ -72,7 +72,7 @@ pub enum Command {
     /// The paper's two case studies end to end: synthesis, three controllers, a table, plots.
     Demo {
         /// Where the plots go.
-        #[arg(long, default_value = "hycbf-demo")]
+        #[arg(long, default_value = "demo-out")]
         out: PathBuf,
     },
     /// Load-test a running server's /filter and /filter/batch (idle, then during a synthesis job).
@@ -216,16 +216,32 @@ async fn dispatch(cli: Cli) -> Result<(), CliError> {
         Command::Export { id, dir } => export(&db, &id, &dir).await,
         Command::Filter { id, request } => filter(&db, &id, &request).await,
         Command::Simulate { id, request } => simulate(&db, &id, &request).await,
-        Command::Demo { out } => demo(&db, &out),
+        Command::Demo { out } => demo(&db, &out).await,
         Command::BenchLoad(args) => crate::loadgen::run(args).await.map_err(CliError::Failed),
     }
 }
 
-// DEMO-ARM: once src/demo.rs exists, replace this function's body by
-// `crate::demo::run(db, out).map_err(|e| CliError::Failed(e.to_string()))` (adjust to its signature).
-fn demo(db: &Path, out: &Path) -> Result<(), CliError> {
-    let _ = (db, out);
-    Err(CliError::Failed("the demo is not part of this build yet".into()))
+/// `hycbf demo`: both case studies synthesised into (or found in) the store, then simulated.
+async fn demo(db: &Path, out: &Path) -> Result<(), CliError> {
+    let mut stored = Vec::new();
+    for spec in [crate::demo::ACC_SPEC, crate::demo::DUBINS_SPEC] {
+        let aut = Automaton::from_json(spec.as_bytes()).map_err(|e| CliError::Failed(e.to_string()))?;
+        eprintln!("synthesising {} ({} grid points) into {}", aut.name, aut.grid.len(), db.display());
+        let id = synth_automaton(db, &aut, false).await?;
+        let store = open_succeeded(db, &id).await?;
+        let (_, grids, report) =
+            store.stored_synthesis(&id).await?.ok_or_else(|| CliError::Failed(format!("automaton {id} has no synthesis")))?;
+        store.close().await;
+        let synthesis = crate::store::decode_synthesis(&aut, &id, &grids, &report)?;
+        stored.push((aut.id(), synthesis));
+    }
+    let mut obtain = |aut: &Automaton| {
+        let id = aut.id();
+        stored.iter().position(|(i, _)| *i == id).map(|k| stored[k].1.clone()).ok_or_else(|| format!("{id} was not synthesised"))
+    };
+    let text = tokio::task::block_in_place(|| crate::demo::run_with(&mut obtain, out)).map_err(CliError::Failed)?;
+    print!("{text}");
+    Ok(())
 }
 
 async fn serve(db: &Path, args: ServeArgs) -> Result<(), CliError> {
@@ -390,6 +406,12 @@ fn progress_bar() -> indicatif::ProgressBar {
 
 async fn synth(db: &Path, spec: &Path) -> Result<(), CliError> {
     let aut = load_spec(spec)?;
+    synth_automaton(db, &aut, true).await.map(|_| ())
+}
+
+/// Runs (or finds) the synthesis of `aut` in the store, as a POST and its job would; prints the
+/// automaton's JSON when `print` is set. Returns the automaton id.
+async fn synth_automaton(db: &Path, aut: &Automaton, print: bool) -> Result<String, CliError> {
     let store = Store::open(db).await?;
     let submission = store.submit(&aut.doc).await?;
     let id = submission.job().automaton_id.clone();
@@ -397,9 +419,11 @@ async fn synth(db: &Path, spec: &Path) -> Result<(), CliError> {
     if let Submission::Existing(j) = &submission {
         if j.status == JobStatus::Succeeded {
             eprintln!("automaton {id} is stored and synthesised already; nothing to compute");
-            print_automaton(&store, &id).await?;
+            if print {
+                print_automaton(&store, &id).await?;
+            }
             store.close().await;
-            return Ok(());
+            return Ok(id);
         }
     }
     let bar = progress_bar();
@@ -453,7 +477,8 @@ async fn synth(db: &Path, spec: &Path) -> Result<(), CliError> {
     };
     bar.finish_and_clear();
     let result = match outcome {
-        JobOutcome::Succeeded => print_automaton(&store, &id).await,
+        JobOutcome::Succeeded if print => print_automaton(&store, &id).await,
+        JobOutcome::Succeeded => Ok(()),
         JobOutcome::Failed(msg) => Err(CliError::Failed(msg)),
         JobOutcome::Cancelled => Err(CliError::Failed(format!("job {job_id} was cancelled"))),
         JobOutcome::Requeued => Err(CliError::Failed(format!(
@@ -462,7 +487,7 @@ async fn synth(db: &Path, spec: &Path) -> Result<(), CliError> {
         JobOutcome::Gone => Err(CliError::Failed(format!("automaton {id} was deleted while it was computed"))),
     };
     store.close().await;
-    result
+    result.map(|_| id)
 }
 
 /// Opens the store and checks that `id` has a succeeded synthesis.

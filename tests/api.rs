@@ -246,6 +246,15 @@ async fn post_poll_download_filter_and_simulate() {
     assert_eq!(refined["checksum"], digest);
     let (s, _) = srv.get(&format!("/v1/automata/{id}/modes/ice/grids/safe.npy")).await;
     assert_eq!(s, 200, "the .npy suffix is accepted");
+    let (s, mode_list) = srv.get(&format!("/v1/automata/{id}/modes/ice/grids")).await;
+    assert_eq!(s, 200);
+    let kinds: Vec<&str> = mode_list["grids"].as_array().unwrap().iter().map(|g| g["kind"].as_str().unwrap()).collect();
+    assert_eq!(kinds, ["initial", "local", "safe"]);
+    let (s, t_list) = srv.get(&format!("/v1/automata/{id}/transitions/dry/ice/grids")).await;
+    assert_eq!(s, 200);
+    assert_eq!(t_list["grids"].as_array().unwrap().len(), 4);
+    assert_eq!(t_list["grids"][0], *refined);
+    assert_eq!(srv.get(&format!("/v1/automata/{id}/transitions/ice/dry/grids")).await.0, 404);
 
     // Filter.
     let q = json!({"mode": "dry", "state": [50.0, 25.0, 60.0], "u_nom": [0.0]});

@@ -44,7 +44,9 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/v1/automata/{id}"),
     ("DELETE", "/v1/automata/{id}"),
     ("GET", "/v1/automata/{id}/grids"),
+    ("GET", "/v1/automata/{id}/modes/{mode}/grids"),
     ("GET", "/v1/automata/{id}/modes/{mode}/grids/{kind}"),
+    ("GET", "/v1/automata/{id}/transitions/{from}/{to}/grids"),
     ("GET", "/v1/automata/{id}/transitions/{from}/{to}/grids/{kind}"),
     ("POST", "/v1/automata/{id}/filter"),
     ("POST", "/v1/automata/{id}/filter/batch"),
@@ -134,7 +136,9 @@ pub fn router(app: AppState) -> Router {
         .route("/v1/automata", post(r::post_automaton).get(r::list_automata))
         .route("/v1/automata/{id}", get(r::get_automaton).delete(r::delete_automaton))
         .route("/v1/automata/{id}/grids", get(r::list_grids))
+        .route("/v1/automata/{id}/modes/{mode}/grids", get(r::list_mode_grids))
         .route("/v1/automata/{id}/modes/{mode}/grids/{kind}", get(r::mode_grid))
+        .route("/v1/automata/{id}/transitions/{from}/{to}/grids", get(r::list_transition_grids))
         .route("/v1/automata/{id}/transitions/{from}/{to}/grids/{kind}", get(r::transition_grid))
         .route("/v1/automata/{id}/filter", post(r::filter))
         .route("/v1/automata/{id}/filter/batch", post(r::filter_batch))

@@ -241,11 +241,41 @@ async fn require_succeeded(app: &AppState, id: &str) -> Result<(), ApiError> {
 }
 
 pub async fn list_grids(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    require_succeeded(&app, &id).await?;
-    let grids = app.store.grid_list(&id).await?;
-    let list =
-        views::GridList { automaton_id: id.clone(), grids: grids.iter().map(|m| views::grid_doc(&id, m)).collect() };
-    Ok(json(StatusCode::OK, &list))
+    grid_listing(&app, &id, |_| true, None).await
+}
+
+pub async fn list_mode_grids(
+    State(app): State<AppState>,
+    Path((id, mode)): Path<(String, String)>,
+) -> Result<Response, ApiError> {
+    let what = format!("mode `{mode}`");
+    grid_listing(&app, &id, |k| k.to.is_none() && k.mode == mode, Some(what)).await
+}
+
+pub async fn list_transition_grids(
+    State(app): State<AppState>,
+    Path((id, from, to)): Path<(String, String, String)>,
+) -> Result<Response, ApiError> {
+    let what = format!("transition `{from}` -> `{to}`");
+    grid_listing(&app, &id, |k| k.mode == from && k.to.as_deref() == Some(to.as_str()), Some(what)).await
+}
+
+/// The grids of `id` that `keep` selects; 404 naming `what` when it selects none.
+async fn grid_listing(
+    app: &AppState,
+    id: &str,
+    keep: impl Fn(&GridKey) -> bool,
+    what: Option<String>,
+) -> Result<Response, ApiError> {
+    require_succeeded(app, id).await?;
+    let grids: Vec<views::GridDoc> =
+        app.store.grid_list(id).await?.iter().filter(|m| keep(&m.key)).map(|m| views::grid_doc(id, m)).collect();
+    if let (true, Some(what)) = (grids.is_empty(), what) {
+        return Err(ApiError::NotFound(format!(
+            "automaton {id} has no {what}; GET /v1/automata/{id}/grids lists its grids"
+        )));
+    }
+    Ok(json(StatusCode::OK, &views::GridList { automaton_id: id.to_string(), grids }))
 }
 
 fn strip_npy(kind: &str) -> &str {
