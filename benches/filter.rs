@@ -83,7 +83,12 @@ fn percentiles() {
         }
         ns.sort_unstable();
         let at = |p: f64| ns[((ns.len() as f64 - 1.0) * p) as usize];
-        println!("filter/acc_m1_constraints{k} single queries: p50 {} ns, p99 {} ns, p99.9 {} ns", at(0.5), at(0.99), at(0.999));
+        println!(
+            "filter/acc_m1_constraints{k} single queries: p50 {} ns, p99 {} ns, p99.9 {} ns",
+            at(0.5),
+            at(0.99),
+            at(0.999)
+        );
     }
 }
 

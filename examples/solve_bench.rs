@@ -72,10 +72,8 @@ fn run(args: &Args) -> Result<(), String> {
         if !mode.refine_cbf {
             return Ok(candidate);
         }
-        let constraint = mode
-            .constraint
-            .as_ref()
-            .ok_or_else(|| format!("mode `{}` has refine_cbf but no constraint", mode.name))?;
+        let constraint =
+            mode.constraint.as_ref().ok_or_else(|| format!("mode `{}` has refine_cbf but no constraint", mode.name))?;
         let c = grid.sample(|x| constraint.eval(x));
         let started = Instant::now();
         let (refined, report) = levelset::solve(grid, mode, &candidate, &c, &aut.solver, &mut |_| true)
@@ -174,11 +172,8 @@ fn pick_transition(aut: &Automaton, which: &str) -> Result<usize, String> {
             Err(format!("--transition {k} is out of range: the spec has {count} transitions (0 to {})", count - 1))
         };
     }
-    let names: Vec<String> = aut
-        .transitions
-        .iter()
-        .map(|t| format!("{}->{}", aut.modes[t.from].name, aut.modes[t.to].name))
-        .collect();
+    let names: Vec<String> =
+        aut.transitions.iter().map(|t| format!("{}->{}", aut.modes[t.from].name, aut.modes[t.to].name)).collect();
     names.iter().position(|n| n == which).ok_or_else(|| {
         format!("--transition `{which}` is neither an index nor one of the spec's transitions: {}", names.join(", "))
     })

@@ -229,15 +229,21 @@ async fn demo(db: &Path, out: &Path) -> Result<(), CliError> {
         eprintln!("synthesising {} ({} grid points) into {}", aut.name, aut.grid.len(), db.display());
         let id = synth_automaton(db, &aut, false).await?;
         let store = open_succeeded(db, &id).await?;
-        let (_, grids, report) =
-            store.stored_synthesis(&id).await?.ok_or_else(|| CliError::Failed(format!("automaton {id} has no synthesis")))?;
+        let (_, grids, report) = store
+            .stored_synthesis(&id)
+            .await?
+            .ok_or_else(|| CliError::Failed(format!("automaton {id} has no synthesis")))?;
         store.close().await;
         let synthesis = crate::store::decode_synthesis(&aut, &id, &grids, &report)?;
         stored.push((aut.id(), synthesis));
     }
     let mut obtain = |aut: &Automaton| {
         let id = aut.id();
-        stored.iter().position(|(i, _)| *i == id).map(|k| stored[k].1.clone()).ok_or_else(|| format!("{id} was not synthesised"))
+        stored
+            .iter()
+            .position(|(i, _)| *i == id)
+            .map(|k| stored[k].1.clone())
+            .ok_or_else(|| format!("{id} was not synthesised"))
     };
     let text = tokio::task::block_in_place(|| crate::demo::run_with(&mut obtain, out)).map_err(CliError::Failed)?;
     print!("{text}");

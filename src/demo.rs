@@ -68,7 +68,8 @@ fn controller_name(c: ControllerDoc) -> &'static str {
     }
 }
 
-const CONTROLLERS: [ControllerDoc; 3] = [ControllerDoc::SwitchAware, ControllerDoc::SwitchUnaware, ControllerDoc::Global];
+const CONTROLLERS: [ControllerDoc; 3] =
+    [ControllerDoc::SwitchAware, ControllerDoc::SwitchUnaware, ControllerDoc::Global];
 
 /// Runs the three controllers of one case.
 pub fn run_case(
@@ -104,15 +105,26 @@ pub fn table(rows: &[Row]) -> String {
     for r in rows {
         match &r.result {
             None => {
-                let _ = writeln!(s, "{:<8} {:<15} {}", r.case, controller_name(r.controller), r.note.as_deref().unwrap_or(""));
+                let _ = writeln!(
+                    s,
+                    "{:<8} {:<15} {}",
+                    r.case,
+                    controller_name(r.controller),
+                    r.note.as_deref().unwrap_or("")
+                );
             }
             Some(res) => {
                 let sw = res.switches.first();
                 let speed = sw.map(|s| format!("{:.2}", *s.state.last().unwrap_or(&f64::NAN))).unwrap_or("-".into());
-                let speed = if r.case == "acc" { sw.map(|s| format!("{:.2}", s.state[1])).unwrap_or("-".into()) } else { speed };
+                let speed = if r.case == "acc" {
+                    sw.map(|s| format!("{:.2}", s.state[1])).unwrap_or("-".into())
+                } else {
+                    speed
+                };
                 let h_next = sw.map(|s| format!("{:.3}", s.h_next)).unwrap_or("-".into());
                 let in_s = sw.map(|s| if s.in_safe_switching_set { "yes" } else { "no" }).unwrap_or("-");
-                let goal = if res.metrics.stopped { format!("{:.2}", res.metrics.t_final) } else { "not reached".into() };
+                let goal =
+                    if res.metrics.stopped { format!("{:.2}", res.metrics.t_final) } else { "not reached".into() };
                 let _ = writeln!(
                     s,
                     "{:<8} {:<15} {:>10.3} {:>9} {:>9} {:>10} {:>8} {:>10}",
@@ -201,7 +213,8 @@ pub fn figures(
                 })
             })
             .collect();
-        let marks: Vec<f64> = rows.iter().filter_map(|r| r.result.as_ref()).flat_map(|r| r.switches.iter().map(|s| s.t)).collect();
+        let marks: Vec<f64> =
+            rows.iter().filter_map(|r| r.result.as_ref()).flat_map(|r| r.switches.iter().map(|s| s.t)).collect();
         let svg = plot::time_series_svg(
             &format!("{case}: safety constraint c(x) = {} (switches marked)", c.source()),
             "c(x)",
@@ -220,10 +233,7 @@ pub fn figures(
 /// The whole demo: obtains each case's synthesis through `obtain` (the command line stores it in
 /// SQLite like a POST would), simulates the three controllers, prints the table and writes the
 /// figures into `out`. Returns the text it printed.
-pub fn run_with(
-    obtain: &mut dyn FnMut(&Automaton) -> Result<Synthesis, String>,
-    out: &Path,
-) -> Result<String, String> {
+pub fn run_with(obtain: &mut dyn FnMut(&Automaton) -> Result<Synthesis, String>, out: &Path) -> Result<String, String> {
     let mut text = String::new();
     let mut rows = Vec::new();
     let mut files = Vec::new();

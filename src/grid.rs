@@ -145,11 +145,7 @@ impl Grid {
     /// Whether a state lies in the lattice's box (periodic axes contain every value).
     pub fn contains(&self, x: &[f64]) -> bool {
         x.len() == self.ndim()
-            && self
-                .axes
-                .iter()
-                .zip(x)
-                .all(|(a, &v)| v.is_finite() && (a.periodic || (v >= a.lo && v <= a.hi)))
+            && self.axes.iter().zip(x).all(|(a, &v)| v.is_finite() && (a.periodic || (v >= a.lo && v <= a.hi)))
     }
 
     /// Evaluates `f` at every node, in parallel, into a new value array. `f` receives the node's
@@ -198,8 +194,8 @@ impl ValueGrid {
 
     /// Encodes the array as a NumPy `.npy` file (format 1.0, `<f4`, C order) in memory.
     pub fn to_npy_bytes(&self) -> Vec<u8> {
-        let arr = ArrayD::from_shape_vec(IxDyn(&self.shape), self.values.clone())
-            .expect("shape checked at construction");
+        let arr =
+            ArrayD::from_shape_vec(IxDyn(&self.shape), self.values.clone()).expect("shape checked at construction");
         let mut buf = Vec::with_capacity(self.values.len() * 4 + 128);
         ndarray_npy::WriteNpyExt::write_npy(&arr, &mut buf).expect("writing to memory cannot fail");
         buf
@@ -210,11 +206,8 @@ impl ValueGrid {
         let arr: ArrayD<f32> = ndarray_npy::ReadNpyExt::read_npy(std::io::Cursor::new(bytes))
             .map_err(|e| NpyError::Format { path: what.to_string(), message: e.to_string() })?;
         let shape = arr.shape().to_vec();
-        let values = if arr.is_standard_layout() {
-            arr.into_raw_vec_and_offset().0
-        } else {
-            arr.iter().copied().collect()
-        };
+        let values =
+            if arr.is_standard_layout() { arr.into_raw_vec_and_offset().0 } else { arr.iter().copied().collect() };
         Ok(ValueGrid { shape, values })
     }
 
@@ -224,8 +217,7 @@ impl ValueGrid {
     }
 
     pub fn read_npy(path: &Path) -> Result<ValueGrid, NpyError> {
-        let bytes = std::fs::read(path)
-            .map_err(|source| NpyError::Io { path: path.display().to_string(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| NpyError::Io { path: path.display().to_string(), source })?;
         ValueGrid::from_npy_bytes(&bytes, &path.display().to_string())
     }
 }

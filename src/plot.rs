@@ -172,14 +172,19 @@ pub fn slice_svg(
         for (k, layer) in layers.iter().enumerate() {
             let col = colour(k);
             let v = slice.extract(grid, layer.values);
-            let cells = xs.iter().enumerate().flat_map(|(i, &x)| ys.iter().enumerate().map(move |(j, &y)| (i, j, x, y)));
+            let cells =
+                xs.iter().enumerate().flat_map(|(i, &x)| ys.iter().enumerate().map(move |(j, &y)| (i, j, x, y)));
             chart
-                .draw_series(cells.filter(|&(i, j, _, _)| v[j * xs.len() + i] >= 0.0).map(|(_, _, x, y)| {
-                    Rectangle::new([(x - hx, y - hy), (x + hx, y + hy)], col.mix(0.12).filled())
-                }))
+                .draw_series(
+                    cells.filter(|&(i, j, _, _)| v[j * xs.len() + i] >= 0.0).map(|(_, _, x, y)| {
+                        Rectangle::new([(x - hx, y - hy), (x + hx, y + hy)], col.mix(0.12).filled())
+                    }),
+                )
                 .map_err(|e| e.to_string())?;
             chart
-                .draw_series(contour(&xs, &ys, &v).into_iter().map(|s| PathElement::new(s.to_vec(), col.stroke_width(2))))
+                .draw_series(
+                    contour(&xs, &ys, &v).into_iter().map(|s| PathElement::new(s.to_vec(), col.stroke_width(2))),
+                )
                 .map_err(|e| e.to_string())?
                 .label(format!("{} >= 0", layer.label))
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], col.mix(0.5).filled()));

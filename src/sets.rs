@@ -31,9 +31,7 @@ impl ImplicitSet {
         match self {
             ImplicitSet::Expr(e) => e.eval(x),
             ImplicitSet::All(sets) => sets.iter().map(|s| s.value(x)).fold(f64::INFINITY, f64::min),
-            ImplicitSet::Any(sets) => {
-                sets.iter().map(|s| s.value(x)).fold(f64::NEG_INFINITY, f64::max)
-            }
+            ImplicitSet::Any(sets) => sets.iter().map(|s| s.value(x)).fold(f64::NEG_INFINITY, f64::max),
             ImplicitSet::Not(s) => -s.value(x),
             ImplicitSet::Box { lo, hi } => {
                 let mut v = f64::INFINITY;
@@ -83,9 +81,7 @@ impl ImplicitSet {
     pub fn depth(&self) -> usize {
         match self {
             ImplicitSet::Expr(_) | ImplicitSet::Box { .. } => 1,
-            ImplicitSet::All(s) | ImplicitSet::Any(s) => {
-                1 + s.iter().map(ImplicitSet::depth).max().unwrap_or(0)
-            }
+            ImplicitSet::All(s) | ImplicitSet::Any(s) => 1 + s.iter().map(ImplicitSet::depth).max().unwrap_or(0),
             ImplicitSet::Not(s) => 1 + s.depth(),
         }
     }

@@ -245,11 +245,20 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
 
 /// Switches while the state lies in a guard of the active mode (at most once per mode, to stop
 /// cycles of guards that overlap).
-fn take_switches(filter: &SafetyFilter, q: &mut usize, x: &[f64], t: f64, switches: &mut Vec<Switch>, grad: &mut [f64]) {
+fn take_switches(
+    filter: &SafetyFilter,
+    q: &mut usize,
+    x: &[f64],
+    t: f64,
+    switches: &mut Vec<Switch>,
+    grad: &mut [f64],
+) {
     let aut = filter.automaton();
     let mut visited = vec![false; aut.modes.len()];
     visited[*q] = true;
-    while let Some(k) = aut.outgoing(*q).find(|&k| aut.transitions[k].guard.value(x) >= 0.0 && !visited[aut.transitions[k].to]) {
+    while let Some(k) =
+        aut.outgoing(*q).find(|&k| aut.transitions[k].guard.value(x) >= 0.0 && !visited[aut.transitions[k].to])
+    {
         let tr = &aut.transitions[k];
         let h_from = filter.barrier(filter.local_barrier(tr.from)).barrier.value_grad(x, grad).unwrap_or(f64::NAN);
         let h_next = filter.barrier(filter.local_barrier(tr.to)).barrier.value_grad(x, grad).unwrap_or(f64::NAN);

@@ -442,16 +442,10 @@ impl Automaton {
         let m = doc.controls.len();
         let vars: Vec<&str> = doc.states.iter().map(String::as_str).collect();
         let params: Vec<(&str, f64)> = doc.params.iter().map(|(k, v)| (k.as_str(), *v)).collect();
-        let compiler = Compiler {
-            scope: Scope { vars: &vars, params: &params },
-            limits: &limits.expr,
-            controls: &doc.controls,
-        };
-        let no_vars = Compiler {
-            scope: Scope { vars: &[], params: &params },
-            limits: &limits.expr,
-            controls: &doc.controls,
-        };
+        let compiler =
+            Compiler { scope: Scope { vars: &vars, params: &params }, limits: &limits.expr, controls: &doc.controls };
+        let no_vars =
+            Compiler { scope: Scope { vars: &[], params: &params }, limits: &limits.expr, controls: &doc.controls };
 
         // Modes.
         let mut modes = Vec::with_capacity(doc.modes.len());
@@ -471,19 +465,22 @@ impl Automaton {
                     format!("mode `{}`: g needs {n} rows (one per state), got {}", md.name, md.g.len()),
                 ));
             }
-            let f = md
-                .f
-                .iter()
-                .enumerate()
-                .map(|(i, e)| compiler.compile(e, &format!("{base}/f/{i}"), "f"))
-                .collect::<Result<Vec<_>, _>>()?;
+            let f =
+                md.f.iter()
+                    .enumerate()
+                    .map(|(i, e)| compiler.compile(e, &format!("{base}/f/{i}"), "f"))
+                    .collect::<Result<Vec<_>, _>>()?;
             let mut g = Vec::with_capacity(n);
             for (i, row) in md.g.iter().enumerate() {
                 if row.len() != m {
                     return Err(SpecError::new(
                         K::Dimension,
                         format!("{base}/g/{i}"),
-                        format!("mode `{}`: row {i} of g needs {m} entries (one per control), got {}", md.name, row.len()),
+                        format!(
+                            "mode `{}`: row {i} of g needs {m} entries (one per control), got {}",
+                            md.name,
+                            row.len()
+                        ),
                     ));
                 }
                 g.push(
@@ -525,7 +522,11 @@ impl Automaton {
                             }
                         };
                         if !v.is_finite() {
-                            return Err(SpecError::new(K::NonFinite, path, format!("{key} is not a finite number ({v})")));
+                            return Err(SpecError::new(
+                                K::NonFinite,
+                                path,
+                                format!("{key} is not a finite number ({v})"),
+                            ));
                         }
                         Ok(v)
                     })
@@ -792,7 +793,10 @@ fn check_identifier(name: &str, path: &str) -> Result<(), SpecError> {
         Err(SpecError::new(
             SpecErrorKind::InvalidName,
             path,
-            format!("`{}` is not a valid name: use letters, digits and _, not starting with a digit, at most 64 characters", clip(name)),
+            format!(
+                "`{}` is not a valid name: use letters, digits and _, not starting with a digit, at most 64 characters",
+                clip(name)
+            ),
         ))
     }
 }
@@ -845,7 +849,11 @@ fn parse_set(
                     let side = |k: &str| -> Result<Vec<Option<f64>>, SpecError> {
                         let p = format!("{sub}/{k}");
                         let list = obj.get(k).and_then(Value::as_array).ok_or_else(|| {
-                            SpecError::new(K::BadSet, p.clone(), format!("a box needs `{k}`, a list of {n} numbers or nulls"))
+                            SpecError::new(
+                                K::BadSet,
+                                p.clone(),
+                                format!("a box needs `{k}`, a list of {n} numbers or nulls"),
+                            )
                         })?;
                         if list.len() != n {
                             return Err(SpecError::new(
@@ -925,7 +933,8 @@ impl SpecDoc {
         Ok(doc)
     }
 
-    /// The canonical JSON form: defaults filled, keys sorted, numbers in one format.
+    /// The canonical JSON form: defaults filled, keys sorted, numbers in one format. It parses
+    /// back into the same spec.
     pub fn canonical_json(&self) -> String {
         let v = serde_json::to_value(self).expect("a spec always serialises");
         canonical(&v)
@@ -951,10 +960,12 @@ fn canonical(v: &Value) -> String {
             format!("{{{}}}", body.join(","))
         }
         Value::Array(items) => format!("[{}]", items.iter().map(canonical).collect::<Vec<_>>().join(",")),
-        Value::Number(n) => {
-            let f = n.as_f64().unwrap_or(0.0);
-            format!("{f:?}")
-        }
+        Value::Number(n) => match (n.as_u64(), n.as_i64()) {
+            // Integer fields (grid points) stay integers; every f64 field serialises as a float.
+            (Some(u), _) => u.to_string(),
+            (None, Some(i)) => i.to_string(),
+            _ => format!("{:?}", n.as_f64().unwrap_or(0.0)),
+        },
         other => other.to_string(),
     }
 }

@@ -89,10 +89,7 @@ impl Synthesis {
                 ("unsafe_switching", &g.unsafe_switching),
                 ("back_unsafe", &g.back_unsafe),
             ] {
-                out.push((
-                    GridKey::transition(&aut.modes[t.from].name, &aut.modes[t.to].name, kind),
-                    v.as_slice(),
-                ));
+                out.push((GridKey::transition(&aut.modes[t.from].name, &aut.modes[t.to].name, kind), v.as_slice()));
             }
         }
         out
@@ -422,7 +419,12 @@ fn run_solve(
     }
     let mut callback = |p: &levelset::Progress| {
         let overall = tracker.update(slot, p.fraction);
-        on_progress(&SynthesisProgress { fraction: overall, stage: stage.to_string(), step: p.step, residual: p.residual });
+        on_progress(&SynthesisProgress {
+            fraction: overall,
+            stage: stage.to_string(),
+            step: p.step,
+            residual: p.residual,
+        });
         !cancel.load(Ordering::Relaxed)
     };
     let result = levelset::solve(&aut.grid, mode, initial, target, &aut.solver, &mut callback);
@@ -526,9 +528,8 @@ fn theorem2_checks(
         .collect();
     let feasibility: Vec<FeasibilityCheck> =
         (0..aut.modes.len()).map(|q| control_feasibility(aut, q, modes, transitions)).collect();
-    let holds = nonempty.iter().all(|c| c.holds)
-        && switching.iter().all(|c| c.holds)
-        && feasibility.iter().all(|c| c.holds);
+    let holds =
+        nonempty.iter().all(|c| c.holds) && switching.iter().all(|c| c.holds) && feasibility.iter().all(|c| c.holds);
     TheoremChecks { holds, nonempty_safe_sets: nonempty, switching, control_feasibility: feasibility }
 }
 

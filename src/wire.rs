@@ -298,9 +298,9 @@ pub struct SimulateResponse {
 /// Compiles a simulate request against the filter's automaton.
 pub fn compile_simulation(filter: &SafetyFilter, req: &SimulateRequest) -> Result<Simulation, WireError> {
     let aut = filter.automaton();
-    let mode = aut
-        .mode_index(&req.mode)
-        .ok_or_else(|| WireError::new("unknown_mode", format!("there is no mode named `{}`", req.mode), Some("/mode".into())))?;
+    let mode = aut.mode_index(&req.mode).ok_or_else(|| {
+        WireError::new("unknown_mode", format!("there is no mode named `{}`", req.mode), Some("/mode".into()))
+    })?;
     let vars: Vec<&str> = aut.states.iter().map(String::as_str).collect();
     let params: Vec<(&str, f64)> = aut.params.iter().map(|(k, v)| (k.as_str(), *v)).collect();
     let scope = Scope { vars: &vars, params: &params };
@@ -346,7 +346,9 @@ pub fn simulate(filter: &SafetyFilter, req: &SimulateRequest) -> Result<Simulate
         SimulationError::BadEnd(_) | SimulationError::TooManySteps(_) => {
             WireError::new("invalid_request", e.to_string(), Some("/t_end".into()))
         }
-        SimulationError::NominalLength { .. } => WireError::new("wrong_dimension", e.to_string(), Some("/nominal".into())),
+        SimulationError::NominalLength { .. } => {
+            WireError::new("wrong_dimension", e.to_string(), Some("/nominal".into()))
+        }
         SimulationError::Filter(FilterError::NoGlobalCbf) => {
             WireError::new("no_global_cbf", "this automaton has no global_cbf", Some("/controller".into()))
         }

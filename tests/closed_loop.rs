@@ -76,7 +76,12 @@ fn acc_monte_carlo_switch_aware_is_safe_and_unaware_is_not() {
     let (_, syn) = acc();
     let kept = syn.transitions[0].refined.iter().filter(|&&v| v as f64 >= refined.delta).count();
     let all = syn.transitions[0].refined.iter().filter(|&&v| v >= 0.0).count();
-    println!("{}: delta = {:.3}, C*_dry nodes {all}, with h >= delta {kept} ({:.1}% lost)", refined.name, refined.delta, 100.0 * (all - kept) as f64 / all as f64);
+    println!(
+        "{}: delta = {:.3}, C*_dry nodes {all}, with h >= delta {kept} ({:.1}% lost)",
+        refined.name,
+        refined.delta,
+        100.0 * (all - kept) as f64 / all as f64
+    );
     assert_eq!(aware.runs, 1000);
     assert_eq!(aware.violated, 0, "switch-aware violated the constraint");
     assert_eq!(aware.switched_outside_next, 0, "switch-aware switched outside C_ice");

@@ -30,7 +30,9 @@ fn check(spec: &str) {
         .t
         .iter()
         .zip(&unaware.trajectory.x)
-        .find(|(_, x)| (x[0] - 10.0).abs().max((x[1] - 5.0).abs()) < 1.0 || (x[0] - 5.0).abs().max((x[1] - 5.0).abs()) < 1.0)
+        .find(|(_, x)| {
+            (x[0] - 10.0).abs().max((x[1] - 5.0).abs()) < 1.0 || (x[0] - 5.0).abs().max((x[1] - 5.0).abs()) < 1.0
+        })
         .map(|(t, _)| *t);
     assert!(first_hit.is_some_and(|t| t > t_switch), "the collision must come after the switch");
     assert!(!aware.metrics.violated, "switch-aware must not collide");

@@ -9,10 +9,7 @@ const VARS: &[&str] = &["x", "y", "z"];
 const PARAMS: &[(&str, f64)] = &[("a", 2.0), ("b", 0.5), ("m", 1650.0), ("g", 9.81)];
 
 fn scope() -> Scope<'static> {
-    Scope {
-        vars: VARS,
-        params: PARAMS,
-    }
+    Scope { vars: VARS, params: PARAMS }
 }
 
 fn compile(src: &str) -> Expr {
@@ -31,11 +28,7 @@ fn compile_err(src: &str) -> ExprError {
 
 /// Proptest settings: `cases` cases, and no failure files (this file moves between crates).
 fn config(cases: u32) -> ProptestConfig {
-    ProptestConfig {
-        cases,
-        failure_persistence: None,
-        ..ProptestConfig::default()
-    }
+    ProptestConfig { cases, failure_persistence: None, ..ProptestConfig::default() }
 }
 
 /// Equal, both NaN, or within a relative 1e-15.
@@ -133,20 +126,9 @@ fn evaluation_table_precedence_associativity_functions_and_names() {
 fn folded_constants_equal_what_the_tape_computes() {
     // The same function once on variables and once with the values folded in as literals.
     let (x, y) = (0.3, 1.7);
-    for body in [
-        "sin(x)*y",
-        "atan2(x, y)",
-        "x^y",
-        "y^7",
-        "x/y - y",
-        "min(x, y)",
-        "sqrt(x + y)",
-        "tanh(x)^3",
-    ] {
+    for body in ["sin(x)*y", "atan2(x, y)", "x^y", "y^7", "x/y - y", "min(x, y)", "sqrt(x + y)", "tanh(x)^3"] {
         let on_vars = compile(body).eval(&[x, y, 0.0]);
-        let literal = body
-            .replace('x', &format!("({x})"))
-            .replace('y', &format!("({y})"));
+        let literal = body.replace('x', &format!("({x})")).replace('y', &format!("({y})"));
         let folded = compile(&literal);
         assert_eq!(folded.constant_value(), Some(on_vars), "`{literal}`");
     }
@@ -154,10 +136,7 @@ fn folded_constants_equal_what_the_tape_computes() {
 
 #[test]
 fn names_resolve_to_variables_then_parameters_then_pi() {
-    let s = Scope {
-        vars: &["pi", "a"],
-        params: &[("a", 10.0), ("k", 4.0)],
-    };
+    let s = Scope { vars: &["pi", "a"], params: &[("a", 10.0), ("k", 4.0)] };
     let e = Expr::compile("pi + a + k", &s, &Limits::default()).unwrap();
     assert_eq!(e.eval(&[1.0, 2.0]), 7.0);
     assert!(e.depends_on(0) && e.depends_on(1));
@@ -199,10 +178,7 @@ fn expressions_are_send_sync_and_evaluate_in_parallel() {
                 let e = &e;
                 s.spawn(move || {
                     let mut g = [0.0; 3];
-                    (0..1000)
-                        .map(|_| e.eval_grad(&[t as f64, 0.5, 1.0], &mut g))
-                        .last()
-                        .unwrap()
+                    (0..1000).map(|_| e.eval_grad(&[t as f64, 0.5, 1.0], &mut g)).last().unwrap()
                 })
             })
             .collect();
@@ -219,10 +195,7 @@ fn expressions_are_send_sync_and_evaluate_in_parallel() {
 fn error_table_kind_position_and_token() {
     use ExprErrorKind::*;
     let long = "x+".repeat(3000);
-    let arity = |e: &str, f| WrongArity {
-        expected: e.to_string(),
-        found: f,
-    };
+    let arity = |e: &str, f| WrongArity { expected: e.to_string(), found: f };
     let cases: Vec<(&str, ExprErrorKind, usize, &str)> = vec![
         ("", Empty, 0, ""),
         ("  \t ", Empty, 0, ""),
@@ -268,37 +241,18 @@ fn error_table_kind_position_and_token() {
     for (src, kind, pos, token) in cases {
         let e = compile_err(src);
         let shown = if src.len() > 40 { &src[..40] } else { src };
-        assert_eq!(
-            (&e.kind, e.pos, e.token.as_str()),
-            (&kind, pos, token),
-            "`{shown}`: {e}"
-        );
+        assert_eq!((&e.kind, e.pos, e.token.as_str()), (&kind, pos, token), "`{shown}`: {e}");
     }
 }
 
 #[test]
 fn error_messages_read_as_documented() {
-    assert_eq!(
-        compile_err("x + w").to_string(),
-        "unknown name `w` at position 4"
-    );
-    assert_eq!(
-        compile_err("(x + y))").to_string(),
-        "unexpected `)` at position 7"
-    );
-    assert_eq!(
-        compile_err("atan2(x)").to_string(),
-        "`atan2` takes 2 arguments, found 1 at position 0"
-    );
-    assert_eq!(
-        compile_err("sin(x, y)").to_string(),
-        "`sin` takes 1 argument, found 2 at position 0"
-    );
+    assert_eq!(compile_err("x + w").to_string(), "unknown name `w` at position 4");
+    assert_eq!(compile_err("(x + y))").to_string(), "unexpected `)` at position 7");
+    assert_eq!(compile_err("atan2(x)").to_string(), "`atan2` takes 2 arguments, found 1 at position 0");
+    assert_eq!(compile_err("sin(x, y)").to_string(), "`sin` takes 1 argument, found 2 at position 0");
     let deep = format!("{}x{}", "(".repeat(101), ")".repeat(101));
-    assert_eq!(
-        compile_err(&deep).to_string(),
-        "expression nests deeper than 100 levels"
-    );
+    assert_eq!(compile_err(&deep).to_string(), "expression nests deeper than 100 levels");
     assert!(compile_err("1e400").to_string().contains("too large"));
     assert!(compile_err("sin + 1").to_string().contains("is a function"));
     assert!(compile_err("(x").to_string().contains("still open"));
@@ -307,33 +261,19 @@ fn error_messages_read_as_documented() {
 #[test]
 fn depth_limit_counts_parentheses_calls_unary_and_pending_operators() {
     use ExprErrorKind::TooDeep;
-    let ok = |s: &str| {
-        assert!(
-            Expr::compile(s, &scope(), &Limits::default()).is_ok(),
-            "{s}"
-        )
-    };
+    let ok = |s: &str| assert!(Expr::compile(s, &scope(), &Limits::default()).is_ok(), "{s}");
     ok(&format!("{}x{}", "(".repeat(100), ")".repeat(100)));
     ok(&format!("{}x", "-".repeat(100)));
     ok(&format!("{}x", "x^".repeat(100)));
     let cases = [
         (format!("{}x{}", "(".repeat(101), ")".repeat(101)), 100, "("),
-        (
-            format!("{}x{}", "sin(".repeat(101), ")".repeat(101)),
-            400,
-            "sin",
-        ),
+        (format!("{}x{}", "sin(".repeat(101), ")".repeat(101)), 400, "sin"),
         (format!("{}x", "-".repeat(101)), 100, "-"),
         (format!("{}x", "x^".repeat(101)), 201, "^"),
     ];
     for (src, pos, token) in cases {
         let e = compile_err(&src);
-        assert_eq!(
-            (e.kind, e.pos, e.token.as_str()),
-            (TooDeep { max: 100 }, pos, token),
-            "{}",
-            &src[..20]
-        );
+        assert_eq!((e.kind, e.pos, e.token.as_str()), (TooDeep { max: 100 }, pos, token), "{}", &src[..20]);
     }
     // Left-associative chains do not nest, however long.
     ok(&format!("{}x", "x*y^2+".repeat(600)));
@@ -342,10 +282,7 @@ fn depth_limit_counts_parentheses_calls_unary_and_pending_operators() {
 
 #[test]
 fn hostile_sizes_fail_cleanly_without_overflowing_the_stack() {
-    let unlimited_len = Limits {
-        max_len: usize::MAX,
-        max_depth: 100,
-    };
+    let unlimited_len = Limits { max_len: usize::MAX, max_depth: 100 };
     for src in [
         format!("{}x{}", "(".repeat(100_000), ")".repeat(100_000)),
         format!("{}x", "-".repeat(100_000)),
@@ -363,24 +300,11 @@ fn hostile_sizes_fail_cleanly_without_overflowing_the_stack() {
 #[test]
 fn lifting_the_depth_limit_still_never_recurses() {
     // Every stage is a loop, so even 20k levels of nesting parse, evaluate and differentiate.
-    let open = Limits {
-        max_len: usize::MAX,
-        max_depth: usize::MAX,
-    };
+    let open = Limits { max_len: usize::MAX, max_depth: usize::MAX };
     let parens = format!("{}x{}", "(".repeat(20_000), ")".repeat(20_000));
-    assert_eq!(
-        Expr::compile(&parens, &scope(), &open)
-            .unwrap()
-            .eval(&[3.0, 0.0, 0.0]),
-        3.0
-    );
+    assert_eq!(Expr::compile(&parens, &scope(), &open).unwrap().eval(&[3.0, 0.0, 0.0]), 3.0);
     let negs = format!("{}x", "-".repeat(20_001));
-    assert_eq!(
-        Expr::compile(&negs, &scope(), &open)
-            .unwrap()
-            .eval(&[3.0, 0.0, 0.0]),
-        -3.0
-    );
+    assert_eq!(Expr::compile(&negs, &scope(), &open).unwrap().eval(&[3.0, 0.0, 0.0]), -3.0);
     let sines = format!("{}x{}", "sin(".repeat(20_000), ")".repeat(20_000));
     let e = Expr::compile(&sines, &scope(), &open).unwrap();
     let d = e.derivative(0).derivative(0);
@@ -458,11 +382,7 @@ fn gradients_at_kinks_and_special_points() {
         ("max(x, 2*y)", [6.0, 3.0, 0.0], [1.0, 0.0, 0.0]),
         ("max(x, 2*y, 3*z)", [1.0, 1.0, 1.0], [0.0, 0.0, 3.0]),
         // Piecewise-constant functions have derivative 0.
-        (
-            "floor(x) + ceil(y) + sign(z)",
-            [1.5, 2.5, 0.0],
-            [0.0, 0.0, 0.0],
-        ),
+        ("floor(x) + ceil(y) + sign(z)", [1.5, 2.5, 0.0], [0.0, 0.0, 0.0]),
         ("x*floor(y)", [3.0, 2.5, 0.0], [2.0, 0.0, 0.0]),
         // The general power rule, and an exponent that does not depend on x leaves d/dx clean.
         ("x^y", [2.0, 3.0, 0.0], [12.0, 8.0 * 2f64.ln(), 0.0]),
@@ -473,21 +393,9 @@ fn gradients_at_kinks_and_special_points() {
         // An infinite local slope stays in its own direction: d/dx is exactly 1 here.
         ("sqrt(y) + x", [1.0, 0.0, 0.0], [1.0, f64::INFINITY, 0.0]),
         ("x*sqrt(y)", [2.0, 0.0, 0.0], [0.0, f64::INFINITY, 0.0]),
-        (
-            "log(x) + exp(y) + tanh(z)",
-            [2.0, 0.0, 0.0],
-            [0.5, 1.0, 1.0],
-        ),
-        (
-            "asin(x) + acos(y)",
-            [0.6, 0.8, 0.0],
-            [1.25, -1.0 / 0.6, 0.0],
-        ),
-        (
-            "tan(x) + sinh(y) + cosh(z)",
-            [0.0, 0.0, 0.0],
-            [1.0, 1.0, 0.0],
-        ),
+        ("log(x) + exp(y) + tanh(z)", [2.0, 0.0, 0.0], [0.5, 1.0, 1.0]),
+        ("asin(x) + acos(y)", [0.6, 0.8, 0.0], [1.25, -1.0 / 0.6, 0.0]),
+        ("tan(x) + sinh(y) + cosh(z)", [0.0, 0.0, 0.0], [1.0, 1.0, 0.0]),
     ];
     for (src, x, want) in cases {
         let e = compile(src);
@@ -511,16 +419,8 @@ fn gradients_at_kinks_and_special_points() {
 
 #[test]
 fn acc_cbf_gradient_matches_the_hand_derivation() {
-    let s = Scope {
-        vars: &["p", "v", "d"],
-        params: &[
-            ("m", 1650.0),
-            ("g", 9.81),
-            ("v0", 14.0),
-            ("Th", 1.8),
-            ("cd", 0.3),
-        ],
-    };
+    let s =
+        Scope { vars: &["p", "v", "d"], params: &[("m", 1650.0), ("g", 9.81), ("v0", 14.0), ("Th", 1.8), ("cd", 0.3)] };
     let e = Expr::compile("d - Th*v - (v0 - v)^2/(2*cd*g)", &s, &Limits::default()).unwrap();
     let x = [50.0, 20.0, 80.0];
     let mut g = [f64::NAN; 3];
@@ -529,29 +429,19 @@ fn acc_cbf_gradient_matches_the_hand_derivation() {
     assert_eq!(h, 80.0 - 1.8 * 20.0 - 36.0 / cg2);
     assert_eq!(g[0], 0.0);
     // dh/dv = -Th + 2 (v0 - v) / (2 cd g).
-    assert!(
-        (g[1] - (-1.8 + 2.0 * (14.0 - 20.0) / cg2)).abs() < 1e-14,
-        "{}",
-        g[1]
-    );
+    assert!((g[1] - (-1.8 + 2.0 * (14.0 - 20.0) / cg2)).abs() < 1e-14, "{}", g[1]);
     assert_eq!(g[2], 1.0);
     assert!(!e.depends_on(0) && e.depends_on(1) && e.depends_on(2));
     assert_eq!(e.derivative(0).constant_value(), Some(0.0));
     assert_eq!(e.derivative(2).constant_value(), Some(1.0));
-    assert_eq!(
-        e.derivative(1).source(),
-        "d(d - Th*v - (v0 - v)^2/(2*cd*g))/dv"
-    );
+    assert_eq!(e.derivative(1).source(), "d(d - Th*v - (v0 - v)^2/(2*cd*g))/dv");
 }
 
 #[test]
 fn symbolic_derivatives_are_simplified() {
     assert_eq!(compile("3*x + y").derivative(0).constant_value(), Some(3.0));
     assert_eq!(compile("3*x + y").derivative(1).constant_value(), Some(1.0));
-    assert_eq!(
-        compile("sin(y)*z").derivative(0).constant_value(),
-        Some(0.0)
-    );
+    assert_eq!(compile("sin(y)*z").derivative(0).constant_value(), Some(0.0));
     assert_eq!(compile("x*y").derivative(0).tape_len(), 0);
     // d/dx x^3 = 3 x^2: a square and a multiply.
     let d = compile("x^3").derivative(0);
@@ -562,10 +452,7 @@ fn symbolic_derivatives_are_simplified() {
     assert_eq!(dd.eval(&[2.0, 0.0, 0.0]), 12.0);
     assert_eq!(dd.derivative(0).constant_value(), Some(6.0));
     // The partial of a min in a direction neither argument reads is exactly 0.
-    assert_eq!(
-        compile("min(x, y)").derivative(2).constant_value(),
-        Some(0.0)
-    );
+    assert_eq!(compile("min(x, y)").derivative(2).constant_value(), Some(0.0));
     // A derivative past the last variable is 0.
     assert_eq!(compile("x").derivative(7).constant_value(), Some(0.0));
 }

@@ -64,9 +64,13 @@ fn type_errors_carry_their_path() {
 
 #[test]
 fn missing_and_unknown_fields_are_refused() {
-    expect(acc_with(|v| {
-        v["modes"][0].as_object_mut().unwrap().remove("cbf");
-    }), K::WrongType, "/modes/0");
+    expect(
+        acc_with(|v| {
+            v["modes"][0].as_object_mut().unwrap().remove("cbf");
+        }),
+        K::WrongType,
+        "/modes/0",
+    );
     let e = expect(acc_with(|v| v["modes"][0]["colour"] = json!("red")), K::UnknownField, "/modes/0/colour");
     assert!(e.message.contains("colour"), "{}", e.message);
     expect(acc_with(|v| v["grid"]["spacing"] = json!(1)), K::UnknownField, "/grid/spacing");
@@ -149,7 +153,9 @@ fn transitions_join_existing_distinct_modes() {
     expect(acc_with(|v| v["transitions"][0]["from"] = json!("mud")), K::UnknownMode, "/transitions/0/from");
     expect(acc_with(|v| v["transitions"][0]["to"] = json!("dry")), K::SelfTransition, "/transitions/0/to");
     expect(
-        acc_with(|v| v["transitions"] = json!([{"from": "dry", "to": "ice", "guard": "p - 100"}, {"from": "dry", "to": "ice", "guard": "p - 50"}])),
+        acc_with(|v| {
+            v["transitions"] = json!([{"from": "dry", "to": "ice", "guard": "p - 100"}, {"from": "dry", "to": "ice", "guard": "p - 50"}])
+        }),
         K::DuplicateName,
         "/transitions/1",
     );
@@ -226,6 +232,8 @@ fn the_content_id_ignores_key_order_and_number_format() {
     let idb = Automaton::from_json(text_b.as_bytes()).unwrap().id();
     assert_eq!(ida, idb);
     assert_eq!(ida.len(), 24);
+    let canonical = check(&a).unwrap().doc.canonical_json();
+    assert_eq!(Automaton::from_json(canonical.as_bytes()).unwrap().id(), ida, "canonical JSON must parse back");
     let c = acc_with(|v| v["modes"][0]["alpha"] = json!(4.0));
     assert_ne!(Automaton::from_json(c.to_string().as_bytes()).unwrap().id(), ida);
     // Defaults filled in: an explicit default equals an omitted one.

@@ -45,11 +45,7 @@ pub enum ExprErrorKind {
 
 impl ExprError {
     pub(crate) fn new(kind: ExprErrorKind, pos: usize, token: impl Into<String>) -> Self {
-        ExprError {
-            kind,
-            pos,
-            token: token.into(),
-        }
+        ExprError { kind, pos, token: token.into() }
     }
 
     fn message(&self) -> String {
@@ -76,11 +72,7 @@ impl ExprError {
             }
             ExprErrorKind::BadNumber => format!("malformed number `{token}` at position {pos}"),
             ExprErrorKind::WrongArity { expected, found } => {
-                let noun = if expected == "1" {
-                    "argument"
-                } else {
-                    "arguments"
-                };
+                let noun = if expected == "1" { "argument" } else { "arguments" };
                 format!("`{token}` takes {expected} {noun}, found {found} at position {pos}")
             }
             ExprErrorKind::TooLong { max } => format!("expression is longer than {max} characters"),

@@ -52,10 +52,7 @@ pub struct Limits {
 
 impl Default for Limits {
     fn default() -> Self {
-        Limits {
-            max_len: 4096,
-            max_depth: 100,
-        }
+        Limits { max_len: 4096, max_depth: 100 }
     }
 }
 
@@ -79,11 +76,7 @@ impl Expr {
         }
         let (graph, root) = parse::parse(src, scope, limits)?;
         let var_names = scope.vars.iter().map(|v| v.to_string()).collect();
-        Ok(Expr::from_nodes(
-            src.to_string(),
-            var_names,
-            graph.extract(root),
-        ))
+        Ok(Expr::from_nodes(src.to_string(), var_names, graph.extract(root)))
     }
 
     fn from_nodes(source: String, var_names: Vec<String>, nodes: Vec<Node>) -> Expr {
@@ -97,13 +90,7 @@ impl Expr {
             }
         }
         let tape = Tape::lower(&nodes, n_vars);
-        Expr {
-            source,
-            var_names,
-            nodes,
-            tape,
-            depends,
-        }
+        Expr { source, var_names, nodes, tape, depends }
     }
 
     /// The value at `x`, where `x[i]` is the value of `scope.vars[i]`. Entries past `x.len()` read
@@ -123,11 +110,7 @@ impl Expr {
     /// The symbolic partial derivative with respect to variable `var`, simplified and compiled.
     /// A `var` past `n_vars` gives the constant 0.
     pub fn derivative(&self, var: usize) -> Expr {
-        let name = self
-            .var_names
-            .get(var)
-            .cloned()
-            .unwrap_or_else(|| format!("x{var}"));
+        let name = self.var_names.get(var).cloned().unwrap_or_else(|| format!("x{var}"));
         let source = format!("d({})/d{}", self.source, name);
         let nodes = match u32::try_from(var) {
             Ok(v) if var < self.var_names.len() => graph::derivative(&self.nodes, v),
@@ -176,10 +159,7 @@ mod tests {
     use super::*;
 
     fn compile(src: &str) -> Expr {
-        let scope = Scope {
-            vars: &["x", "y"],
-            params: &[("k", 3.0)],
-        };
+        let scope = Scope { vars: &["x", "y"], params: &[("k", 3.0)] };
         match Expr::compile(src, &scope, &Limits::default()) {
             Ok(e) => e,
             Err(e) => panic!("{src}: {e}"),
@@ -211,9 +191,7 @@ mod tests {
     #[test]
     fn many_live_values_spill_to_heap_registers() {
         // Right-nested sums keep every product alive until the innermost one is done.
-        let terms: Vec<String> = (1..=20)
-            .flat_map(|k| [format!("x*{k}.5"), format!("y*{k}.25")])
-            .collect();
+        let terms: Vec<String> = (1..=20).flat_map(|k| [format!("x*{k}.5"), format!("y*{k}.25")]).collect();
         let src = format!("{}{}", terms.join(" + ("), ")".repeat(terms.len() - 1));
         let e = compile(&src);
         assert!(e.register_count() > 32, "{} registers", e.register_count());
@@ -230,10 +208,7 @@ mod tests {
     fn wide_scopes_use_the_flat_tangent_path() {
         let names: Vec<String> = (0..9).map(|i| format!("v{i}")).collect();
         let vars: Vec<&str> = names.iter().map(String::as_str).collect();
-        let scope = Scope {
-            vars: &vars,
-            params: &[],
-        };
+        let scope = Scope { vars: &vars, params: &[] };
         let e = Expr::compile("v0*v8 + v3^2", &scope, &Limits::default()).unwrap();
         let x: Vec<f64> = (0..9).map(|i| i as f64 + 1.0).collect();
         let mut g = vec![f64::NAN; 9];

@@ -54,12 +54,7 @@ fn is_ident_char(c: char) -> bool {
 
 impl<'a> Lexer<'a> {
     fn new(src: &'a str) -> Self {
-        Lexer {
-            src,
-            at: 0,
-            pos: 0,
-            peeked: None,
-        }
+        Lexer { src, at: 0, pos: 0, peeked: None }
     }
 
     fn next(&mut self) -> Result<Option<Token<'a>>, ExprError> {
@@ -121,16 +116,9 @@ impl<'a> Lexer<'a> {
             return self.number(pos).map(Some);
         }
         if is_ident_start(c) {
-            let n = self.src[self.at..]
-                .chars()
-                .take_while(|&c| is_ident_char(c))
-                .count();
+            let n = self.src[self.at..].chars().take_while(|&c| is_ident_char(c)).count();
             let text = self.take(n);
-            return Ok(Some(Token {
-                tok: Tok::Ident,
-                pos,
-                text,
-            }));
+            return Ok(Some(Token { tok: Tok::Ident, pos, text }));
         }
         let text = self.take(1);
         Err(ExprError::new(ExprErrorKind::UnexpectedToken, pos, text))
@@ -181,17 +169,9 @@ impl<'a> Lexer<'a> {
         }
         // Everything consumed is ASCII, so characters and bytes agree.
         let text = self.take(end);
-        let value = if bad {
-            None
-        } else {
-            text.parse::<f64>().ok().filter(|v| v.is_finite())
-        };
+        let value = if bad { None } else { text.parse::<f64>().ok().filter(|v| v.is_finite()) };
         match value {
-            Some(v) => Ok(Token {
-                tok: Tok::Num(v),
-                pos,
-                text,
-            }),
+            Some(v) => Ok(Token { tok: Tok::Num(v), pos, text }),
             None => Err(ExprError::new(ExprErrorKind::BadNumber, pos, text)),
         }
     }
@@ -223,12 +203,7 @@ const UNARY_PRECEDENCE: u8 = 3;
 #[derive(Clone, Copy, Debug)]
 enum Pending<'a> {
     Paren,
-    Call {
-        f: Builtin,
-        name: &'a str,
-        pos: usize,
-        args: usize,
-    },
+    Call { f: Builtin, name: &'a str, pos: usize, args: usize },
     Neg,
     Plus,
     Binary(BinOp),
@@ -279,13 +254,7 @@ impl<'a> Parser<'a, '_> {
 
     fn push(&mut self, item: Pending<'a>, at: &Token) -> Result<(), ExprError> {
         if self.pending.len() >= self.max_depth {
-            return Err(ExprError::new(
-                ExprErrorKind::TooDeep {
-                    max: self.max_depth,
-                },
-                at.pos,
-                at.text,
-            ));
+            return Err(ExprError::new(ExprErrorKind::TooDeep { max: self.max_depth }, at.pos, at.text));
         }
         self.pending.push(item);
         Ok(())
@@ -294,9 +263,7 @@ impl<'a> Parser<'a, '_> {
     fn pop_operand(&mut self) -> Result<Id, ExprError> {
         // The state machine always leaves an operand here; if it did not, an early end is the
         // truthful description.
-        self.operands
-            .pop()
-            .ok_or_else(|| ExprError::new(ExprErrorKind::UnexpectedEnd, self.lexer.pos, ""))
+        self.operands.pop().ok_or_else(|| ExprError::new(ExprErrorKind::UnexpectedEnd, self.lexer.pos, ""))
     }
 
     /// Applies the operator on top of the pending stack to its operands.
@@ -342,22 +309,9 @@ impl<'a> Parser<'a, '_> {
 
     /// Finishes a call (already popped from the pending stack) whose `args` arguments are on top
     /// of the operand stack.
-    fn finish_call(
-        &mut self,
-        f: Builtin,
-        name: &str,
-        pos: usize,
-        args: usize,
-    ) -> Result<(), ExprError> {
+    fn finish_call(&mut self, f: Builtin, name: &str, pos: usize, args: usize) -> Result<(), ExprError> {
         if let Err(expected) = f.check_arity(args) {
-            return Err(ExprError::new(
-                ExprErrorKind::WrongArity {
-                    expected,
-                    found: args,
-                },
-                pos,
-                name,
-            ));
+            return Err(ExprError::new(ExprErrorKind::WrongArity { expected, found: args }, pos, name));
         }
         let first = self.operands.len().saturating_sub(args);
         let list: Vec<Id> = self.operands.drain(first..).collect();
@@ -366,16 +320,8 @@ impl<'a> Parser<'a, '_> {
             (Builtin::One(f1), &[a]) => g.call1(f1, a),
             (Builtin::Two(f2), &[a, b]) => g.call2(f2, a, b),
             (Builtin::Pow, &[a, b]) => g.pow(a, b),
-            (Builtin::Variadic(f2), &[first, ref rest @ ..]) => {
-                rest.iter().fold(first, |acc, &b| g.call2(f2, acc, b))
-            }
-            _ => {
-                return Err(ExprError::new(
-                    ExprErrorKind::UnexpectedEnd,
-                    self.lexer.pos,
-                    "",
-                ))
-            }
+            (Builtin::Variadic(f2), &[first, ref rest @ ..]) => rest.iter().fold(first, |acc, &b| g.call2(f2, acc, b)),
+            _ => return Err(ExprError::new(ExprErrorKind::UnexpectedEnd, self.lexer.pos, "")),
         };
         self.operands.push(id);
         Ok(())
@@ -408,19 +354,11 @@ impl<'a> Parser<'a, '_> {
                     return Err(ExprError::new(ExprErrorKind::Empty, 0, ""));
                 }
                 if expect_operand {
-                    return Err(ExprError::new(
-                        ExprErrorKind::UnexpectedEnd,
-                        self.end_pos(),
-                        "",
-                    ));
+                    return Err(ExprError::new(ExprErrorKind::UnexpectedEnd, self.end_pos(), ""));
                 }
                 self.reduce_to_bracket()?;
                 if !self.pending.is_empty() {
-                    return Err(ExprError::new(
-                        ExprErrorKind::UnexpectedEnd,
-                        self.end_pos(),
-                        "(",
-                    ));
+                    return Err(ExprError::new(ExprErrorKind::UnexpectedEnd, self.end_pos(), "("));
                 }
                 return self.pop_operand();
             };
@@ -433,25 +371,12 @@ impl<'a> Parser<'a, '_> {
                         expect_operand = false;
                     }
                     Tok::Ident => {
-                        let is_call =
-                            matches!(self.lexer.peek(), Ok(Some(n)) if n.tok == Tok::LParen);
+                        let is_call = matches!(self.lexer.peek(), Ok(Some(n)) if n.tok == Tok::LParen);
                         if is_call {
                             let Some(f) = Builtin::lookup(t.text) else {
-                                return Err(ExprError::new(
-                                    ExprErrorKind::UnknownFunction,
-                                    t.pos,
-                                    t.text,
-                                ));
+                                return Err(ExprError::new(ExprErrorKind::UnknownFunction, t.pos, t.text));
                             };
-                            self.push(
-                                Pending::Call {
-                                    f,
-                                    name: t.text,
-                                    pos: t.pos,
-                                    args: 0,
-                                },
-                                &t,
-                            )?;
+                            self.push(Pending::Call { f, name: t.text, pos: t.pos, args: 0 }, &t)?;
                             self.lexer.next()?;
                             call_opened = true;
                         } else {
@@ -504,12 +429,7 @@ impl<'a> Parser<'a, '_> {
                                 self.finish_call(f, name, pos, args + 1)?;
                             }
                             Some(Pending::Call { f, name, pos, args }) => {
-                                self.pending.push(Pending::Call {
-                                    f,
-                                    name,
-                                    pos,
-                                    args: args + 1,
-                                });
+                                self.pending.push(Pending::Call { f, name, pos, args: args + 1 });
                                 expect_operand = true;
                             }
                             Some(Pending::Paren) if t.tok == Tok::RParen => {}

@@ -220,11 +220,7 @@ impl Tape {
             *root = usize::MAX;
         }
         let mut lo = Lowering {
-            regs: Registers {
-                n_vars: n_vars as u32,
-                next: n_vars as u32,
-                free: Vec::new(),
-            },
+            regs: Registers { n_vars: n_vars as u32, next: n_vars as u32, free: Vec::new() },
             instrs: Vec::new(),
             scratch: Vec::new(),
         };
@@ -242,43 +238,24 @@ impl Tape {
                     loc[i] = Reg(v);
                     continue;
                 }
-                Node::Neg(a) => Instr::Neg {
-                    d: 0,
-                    a: lo.reg(at(a)),
-                },
+                Node::Neg(a) => Instr::Neg { d: 0, a: lo.reg(at(a)) },
                 Node::Add(a, b) => match (at(a), at(b)) {
                     (Reg(a), Imm(c)) | (Imm(c), Reg(a)) => Instr::AddC { d: 0, a, c },
-                    (x, y) => Instr::Add {
-                        d: 0,
-                        a: lo.reg(x),
-                        b: lo.reg(y),
-                    },
+                    (x, y) => Instr::Add { d: 0, a: lo.reg(x), b: lo.reg(y) },
                 },
                 Node::Sub(a, b) => match (at(a), at(b)) {
                     (Reg(a), Imm(c)) => Instr::AddC { d: 0, a, c: -c },
                     (Imm(c), Reg(a)) => Instr::RSubC { d: 0, a, c },
-                    (x, y) => Instr::Sub {
-                        d: 0,
-                        a: lo.reg(x),
-                        b: lo.reg(y),
-                    },
+                    (x, y) => Instr::Sub { d: 0, a: lo.reg(x), b: lo.reg(y) },
                 },
                 Node::Mul(a, b) => match (at(a), at(b)) {
                     (Reg(a), Imm(c)) | (Imm(c), Reg(a)) => Instr::MulC { d: 0, a, c },
-                    (x, y) => Instr::Mul {
-                        d: 0,
-                        a: lo.reg(x),
-                        b: lo.reg(y),
-                    },
+                    (x, y) => Instr::Mul { d: 0, a: lo.reg(x), b: lo.reg(y) },
                 },
                 Node::Div(a, b) => match (at(a), at(b)) {
                     (Reg(a), Imm(c)) => Instr::DivC { d: 0, a, c },
                     (Imm(c), Reg(a)) => Instr::RDivC { d: 0, a, c },
-                    (x, y) => Instr::Div {
-                        d: 0,
-                        a: lo.reg(x),
-                        b: lo.reg(y),
-                    },
+                    (x, y) => Instr::Div { d: 0, a: lo.reg(x), b: lo.reg(y) },
                 },
                 Node::Pow(a, b) => match (at(a), at(b)) {
                     (Reg(a), Imm(c)) => match small_int_exponent(c) {
@@ -287,30 +264,13 @@ impl Tape {
                         None => Instr::PowC { d: 0, a, c },
                     },
                     (Imm(c), Reg(a)) => Instr::RPowC { d: 0, a, c },
-                    (x, y) => Instr::Pow {
-                        d: 0,
-                        a: lo.reg(x),
-                        b: lo.reg(y),
-                    },
+                    (x, y) => Instr::Pow { d: 0, a: lo.reg(x), b: lo.reg(y) },
                 },
-                Node::Call1(f, a) => Instr::Call1 {
-                    d: 0,
-                    f,
-                    a: lo.reg(at(a)),
-                },
-                Node::Call2(f, a, b) => Instr::Call2 {
-                    d: 0,
-                    f,
-                    a: lo.reg(at(a)),
-                    b: lo.reg(at(b)),
-                },
-                Node::IfLe(a, b, t, f) => Instr::IfLe {
-                    d: 0,
-                    a: lo.reg(at(a)),
-                    b: lo.reg(at(b)),
-                    t: lo.reg(at(t)),
-                    f: lo.reg(at(f)),
-                },
+                Node::Call1(f, a) => Instr::Call1 { d: 0, f, a: lo.reg(at(a)) },
+                Node::Call2(f, a, b) => Instr::Call2 { d: 0, f, a: lo.reg(at(a)), b: lo.reg(at(b)) },
+                Node::IfLe(a, b, t, f) => {
+                    Instr::IfLe { d: 0, a: lo.reg(at(a)), b: lo.reg(at(b)), t: lo.reg(at(t)), f: lo.reg(at(f)) }
+                }
             };
             for op in node.operands() {
                 if last_use[op as usize] == i {
@@ -327,12 +287,7 @@ impl Tape {
             loc[i] = Reg(d);
         }
         let result = loc.last().copied().unwrap_or(Operand::Imm(f64::NAN));
-        Tape {
-            instrs: lo.instrs,
-            n_vars,
-            n_regs: lo.regs.next as usize,
-            result,
-        }
+        Tape { instrs: lo.instrs, n_vars, n_regs: lo.regs.next as usize, result }
     }
 
     /// The compile-time value, when the expression is a constant.
@@ -434,10 +389,7 @@ impl Tape {
 
     fn grad_flat(&self, x: &[f64], grad: &mut [f64], n: usize) -> f64 {
         let mut r = vec![0.0; self.n_regs];
-        let mut t = Flat {
-            t: vec![0.0; self.n_regs * n],
-            n,
-        };
+        let mut t = Flat { t: vec![0.0; self.n_regs * n], n };
         self.grad_in(x, grad, &mut r, &mut t)
     }
 
@@ -562,13 +514,7 @@ impl Tape {
                         Func2::Max => t.copy(d, if x >= y { a } else { b }),
                     }
                 }
-                Instr::IfLe {
-                    d,
-                    a,
-                    b,
-                    t: yes,
-                    f: no,
-                } => {
+                Instr::IfLe { d, a, b, t: yes, f: no } => {
                     let pick = if r.get(a) <= r.get(b) { yes } else { no };
                     r.set(d, r.get(pick));
                     t.copy(d, pick);
@@ -670,8 +616,7 @@ impl<const N: usize, const R: usize> Tangents for [[f64; N]; R] {
     #[inline(always)]
     fn combine_guarded(&mut self, d: u32, a: u32, alpha: f64, b: u32, beta: f64) {
         let (ta, tb) = (self[a as usize % R], self[b as usize % R]);
-        self[d as usize % R] =
-            std::array::from_fn(|i| guarded(alpha, ta[i]) + guarded(beta, tb[i]));
+        self[d as usize % R] = std::array::from_fn(|i| guarded(alpha, ta[i]) + guarded(beta, tb[i]));
     }
     fn store(&self, r: u32, grad: &mut [f64]) {
         for (g, &v) in grad.iter_mut().zip(&self[r as usize % R]) {
@@ -694,11 +639,7 @@ impl Flat {
         }
     }
     fn combine_with(&mut self, d: u32, a: u32, b: u32, f: impl Fn(f64, f64) -> f64) {
-        let (d, a, b) = (
-            d as usize * self.n,
-            a as usize * self.n,
-            b as usize * self.n,
-        );
+        let (d, a, b) = (d as usize * self.n, a as usize * self.n, b as usize * self.n);
         for i in 0..self.n {
             self.t[d + i] = f(self.t[a + i], self.t[b + i]);
         }

@@ -387,4 +387,3 @@ pub fn near_zero_level(grid: &crate::grid::Grid, values: &[f32], cells: usize) -
     }
     mask
 }
-
