@@ -970,7 +970,8 @@ fn canonical(v: &Value) -> String {
     }
 }
 
-fn pointer_from_path(path: &serde_path_to_error::Path) -> String {
+/// A serde path as a JSON pointer (RFC 6901), `/` for the root.
+pub(crate) fn pointer_from_path(path: &serde_path_to_error::Path) -> String {
     use serde_path_to_error::Segment;
     let mut out = String::new();
     for seg in path.iter() {

@@ -41,7 +41,7 @@ impl std::fmt::Display for WireError {
 pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, WireError> {
     let mut de = serde_json::Deserializer::from_slice(bytes);
     let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-        let path = pointer(e.path());
+        let path = crate::spec::pointer_from_path(e.path());
         let inner = e.into_inner();
         let code = match inner.classify() {
             serde_json::error::Category::Syntax | serde_json::error::Category::Eof => "malformed_json",
@@ -51,24 +51,6 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, WireError> {
     })?;
     de.end().map_err(|e| WireError::new("malformed_json", e.to_string(), Some("/".into())))?;
     Ok(value)
-}
-
-fn pointer(path: &serde_path_to_error::Path) -> String {
-    use serde_path_to_error::Segment;
-    let mut out = String::new();
-    for seg in path.iter() {
-        match seg {
-            Segment::Seq { index } => out.push_str(&format!("/{index}")),
-            Segment::Map { key } => out.push_str(&format!("/{}", key.replace('~', "~0").replace('/', "~1"))),
-            Segment::Enum { variant } => out.push_str(&format!("/{variant}")),
-            Segment::Unknown => {}
-        }
-    }
-    if out.is_empty() {
-        "/".into()
-    } else {
-        out
-    }
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
