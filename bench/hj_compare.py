@@ -397,7 +397,8 @@ def fmt_mib(kib):
 
 def markdown(results, meta):
     head = ("| case | points | steps (hycbf / hj) | hycbf median | hj median | ratio | ns/pt/stage hycbf | "
-            "ns/pt/stage hj | peak RSS hycbf | peak RSS hj | sign agree | near-zero agree | max disagree cells | "
+            "ns/pt/stage hj | peak RSS hycbf | peak RSS hj | sign agree (disagreeing) | near-zero agree | "
+            "max disagree cells | "
             "load (1 min) |")
     rows = [head, "|" + "---|" * 14]
     for r in results:
@@ -410,7 +411,8 @@ def markdown(results, meta):
             f"| {r['case']} | {r['points']:,} | {hy['steps']} / {hj['steps']} | {hy['median_seconds']:.3f} s | "
             f"{hj['median_seconds']:.2f} s | {r['ratio_hj_over_hycbf']:.1f}x | {hy['ns_per_point_per_stage']:.1f} | "
             f"{hj['ns_per_point_per_stage']:.1f} | {fmt_mib(hy['peak_rss_kib'])} | {fmt_mib(hj['peak_rss_kib'])} | "
-            f"{a.get('sign_agreement', float('nan')):.5f} | {a.get('near_agreement') or float('nan'):.4f} | "
+            f"{a.get('sign_agreement', float('nan')):.6f} ({round((1 - a.get('sign_agreement', 1)) * r['points'])} pts) | "
+            f"{a.get('near_agreement') or float('nan'):.5f} | "
             f"{a.get('max_disagree_cells', float('nan')):.1f} | "
             f"{min(loads):.1f}-{max(loads):.1f} |")
     lines = [f"Measured {meta['date']} on {meta['cpus']} cores, {meta['runs']} alternating runs each "
@@ -452,6 +454,7 @@ def main():
         cases = [c for c in cases if not c[0].startswith("dubins")]
 
     OUT.mkdir(parents=True, exist_ok=True)
+    started = time.time()
     meta = {"date": time.strftime("%Y-%m-%d %H:%M %Z"), "cpus": os.cpu_count(), "runs": args.runs,
             "loadavg_start": loadavg(), "argv": sys.argv}
     results = []
@@ -468,6 +471,9 @@ def main():
     md = markdown(results, meta)
     (OUT / "results.json").write_text(json.dumps({"meta": meta, "results": results}, indent=1) + "\n")
     (OUT / "results.md").write_text(md)
+    stamp = time.strftime("%Y%m%d-%H%M", time.localtime(started))
+    (OUT / f"results-{stamp}.json").write_text((OUT / "results.json").read_text())
+    (OUT / f"results-{stamp}.md").write_text(md)
     print(md)
     for r in results:
         if "error" in r:
