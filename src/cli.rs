@@ -15,11 +15,12 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
 
+use crate::figures::{self, FigureError, FigureQuery, Format};
 use crate::jobs::{self, CancelReason, CancelToken, JobConfig, JobOutcome};
 use crate::service::{self, filter_cache, views, ServiceConfig};
 use crate::spec::{Automaton, SpecError, SpecLimits};
 use crate::store::{JobStatus, Store, StoreError, Submission};
-use crate::synthesis::{MODE_GRIDS, TRANSITION_GRIDS};
+use crate::synthesis::{GridKey, MODE_GRIDS, TRANSITION_GRIDS};
 use crate::wire::{self, WireError};
 
 /// Switch-aware control barrier functions for hybrid systems.
@@ -63,12 +64,16 @@ pub enum Command {
         /// The request file (JSON).
         request: PathBuf,
     },
-    /// Run a simulate request file as the endpoint would.
+    /// Run a simulate request file as the endpoint would (`--format svg`: the figure).
     Simulate {
         id: String,
         /// The request file (JSON).
         request: PathBuf,
+        #[command(flatten)]
+        figure: SimulateFigureArgs,
     },
+    /// Draw a slice of an automaton's grids as SVG, as GET /v1/automata/{id}/plot.svg does.
+    Plot(PlotArgs),
     /// The paper's two case studies end to end: synthesis, three controllers, a table, plots.
     Demo {
         /// Where the plots go.
@@ -77,6 +82,57 @@ pub enum Command {
     },
     /// Load-test a running server's /filter and /filter/batch (idle, then during a synthesis job).
     BenchLoad(crate::loadgen::LoadArgs),
+}
+
+/// `hycbf plot`: the query parameters of `plot.svg` as flags.
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// The automaton id.
+    pub id: String,
+    /// Grids to overlay, comma-separated: MODE.KIND or FROM-TO.KIND (default: every mode's safe).
+    #[arg(long)]
+    pub grids: Option<String>,
+    /// The state along the horizontal axis (name or index; default the first).
+    #[arg(long)]
+    pub x: Option<String>,
+    /// The state along the vertical axis (name or index; default the second).
+    #[arg(long)]
+    pub y: Option<String>,
+    /// Values of the other states, STATE=VALUE,.. (snapped to grid nodes; default mid-range).
+    #[arg(long)]
+    pub at: Option<String>,
+    /// Width in pixels (200 to 4000, default 800).
+    #[arg(long)]
+    pub width: Option<String>,
+    /// Height in pixels (200 to 4000, default 600).
+    #[arg(long)]
+    pub height: Option<String>,
+    /// Write the SVG here instead of standard output.
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+}
+
+/// `hycbf simulate`: what `format`, `x`, `y`, `width`, `height` do on the endpoint.
+#[derive(Debug, Args)]
+pub struct SimulateFigureArgs {
+    /// `json` (the endpoint's answer) or `svg` (the simulation figure).
+    #[arg(long)]
+    pub format: Option<String>,
+    /// The figure's horizontal state (default the first).
+    #[arg(long)]
+    pub x: Option<String>,
+    /// The figure's vertical state (default the second).
+    #[arg(long)]
+    pub y: Option<String>,
+    /// The figure's width in pixels (200 to 4000, default 1000).
+    #[arg(long)]
+    pub width: Option<String>,
+    /// The figure's height in pixels (200 to 4000, default 1200).
+    #[arg(long)]
+    pub height: Option<String>,
+    /// Write the answer here instead of standard output.
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -215,7 +271,8 @@ async fn dispatch(cli: Cli) -> Result<(), CliError> {
         Command::Synth { spec } => synth(&db, &spec).await,
         Command::Export { id, dir } => export(&db, &id, &dir).await,
         Command::Filter { id, request } => filter(&db, &id, &request).await,
-        Command::Simulate { id, request } => simulate(&db, &id, &request).await,
+        Command::Simulate { id, request, figure } => simulate(&db, &id, &request, figure).await,
+        Command::Plot(args) => plot(&db, args).await,
         Command::Demo { out } => demo(&db, &out).await,
         Command::BenchLoad(args) => crate::loadgen::run(args).await.map_err(CliError::Failed),
     }
@@ -554,10 +611,88 @@ async fn filter(db: &Path, id: &str, request: &Path) -> Result<(), CliError> {
     }
 }
 
-async fn simulate(db: &Path, id: &str, request: &Path) -> Result<(), CliError> {
+async fn simulate(db: &Path, id: &str, request: &Path, args: SimulateFigureArgs) -> Result<(), CliError> {
+    let q = FigureQuery {
+        format: args.format,
+        x: args.x,
+        y: args.y,
+        width: args.width,
+        height: args.height,
+        ..FigureQuery::default()
+    };
+    let format = q.format().map_err(figure_error)?;
+    if format == Format::Json {
+        q.check_json().map_err(figure_error)?;
+    }
     let text = read_file(request)?;
     let _: serde_json::Value = wire::parse_json(&text)?;
     let req: wire::SimulateRequest = wire::parse_json(&text)?;
     let filter = load_filter(db, id).await?;
-    print_json(&wire::simulate(&filter, &req)?)
+    if format == Format::Json && args.output.is_none() {
+        return print_json(&wire::simulate(&filter, &req)?);
+    }
+    let plan = figures::resolve_simulation(filter.automaton(), &q).map_err(figure_error)?;
+    let resp = wire::simulate(&filter, &req)?;
+    let out = match format {
+        Format::Json => serde_json::to_string_pretty(&resp).map_err(|e| CliError::Failed(e.to_string()))? + "\n",
+        Format::Svg => {
+            let aut = filter.automaton();
+            let visited = figures::visited_modes(aut, &resp);
+            let keys: Vec<GridKey> = visited.iter().map(|&q| GridKey::mode(&aut.modes[q].name, "safe")).collect();
+            let store = open_succeeded(db, id).await?;
+            let values = service::plots::stored_grids(&store, id, &keys).await;
+            store.close().await;
+            let values = values?;
+            let safe: Vec<(usize, &[f32])> = visited.iter().copied().zip(values.iter().map(Vec::as_slice)).collect();
+            figures::simulation_figure(aut, &plan, &resp, &safe).map_err(figure_error)?
+        }
+    };
+    write_output(args.output.as_deref(), &out)
+}
+
+/// A figure error as the command line reports it: the message, at the flag.
+fn figure_error(e: FigureError) -> CliError {
+    match e {
+        FigureError::Query { param, message } => CliError::Input { message, path: Some(format!("--{param}")) },
+        FigureError::Draw(m) => CliError::Failed(m),
+    }
+}
+
+/// Writes `text` to `path`, or to standard output.
+fn write_output(path: Option<&Path>, text: &str) -> Result<(), CliError> {
+    match path {
+        Some(p) => std::fs::write(p, text).map_err(|e| CliError::Failed(format!("cannot write {}: {e}", p.display()))),
+        None => {
+            let mut out = std::io::stdout().lock();
+            out.write_all(text.as_bytes()).and_then(|_| out.flush()).map_err(|e| CliError::Failed(e.to_string()))
+        }
+    }
+}
+
+/// `hycbf plot`: the figure `GET /v1/automata/{id}/plot.svg` answers.
+async fn plot(db: &Path, args: PlotArgs) -> Result<(), CliError> {
+    let id = args.id.as_str();
+    let store = open_succeeded(db, id).await?;
+    let result = async {
+        let record =
+            store.automaton(id).await?.ok_or_else(|| CliError::Failed(format!("automaton {id} disappeared")))?;
+        let aut = Automaton::from_json(record.spec.as_bytes())
+            .map_err(|e| CliError::Failed(format!("the stored spec of {id} is unreadable: {e}")))?;
+        let q = FigureQuery {
+            grids: args.grids,
+            x: args.x,
+            y: args.y,
+            at: args.at,
+            width: args.width,
+            height: args.height,
+            format: None,
+        };
+        let plan = figures::resolve_plot(&aut, &q).map_err(figure_error)?;
+        let values = service::plots::stored_grids(&store, id, &plan.grids).await?;
+        let refs: Vec<&[f32]> = values.iter().map(Vec::as_slice).collect();
+        figures::slice_figure(&aut, &plan, &refs).map_err(figure_error)
+    }
+    .await;
+    store.close().await;
+    write_output(args.output.as_deref(), &result?)
 }

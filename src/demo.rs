@@ -8,8 +8,10 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
+use crate::figures::{self, SimulationPlan, SlicePlan};
 use crate::filter::SafetyFilter;
 use crate::plot::{self, Curve, Layer, Slice};
+use crate::synthesis::GridKey;
 use crate::spec::Automaton;
 use crate::synthesis::Synthesis;
 use crate::wire::{self, ControllerDoc, SimulateRequest, SimulateResponse};
@@ -178,10 +180,12 @@ pub fn figures(
     let curves: Vec<Curve> = rows
         .iter()
         .filter_map(|r| {
-            r.result.as_ref().map(|res| Curve {
-                label: controller_name(r.controller).to_string(),
-                points: res.trajectory.x.iter().map(|x| (x[plane.0], x[plane.1])).collect(),
-                marks: res.switches.iter().map(|s| (s.state[plane.0], s.state[plane.1])).collect(),
+            r.result.as_ref().map(|res| {
+                Curve::line(
+                    controller_name(r.controller),
+                    res.trajectory.x.iter().map(|x| (x[plane.0], x[plane.1])).collect(),
+                    res.switches.iter().map(|s| (s.state[plane.0], s.state[plane.1])).collect(),
+                )
             })
         })
         .collect();
@@ -195,9 +199,38 @@ pub fn figures(
         &curves,
         (900, 650),
     )?;
-    let file = dir.join(format!("{case}-phase.svg"));
-    std::fs::write(&file, svg).map_err(|e| format!("cannot write {}: {e}", file.display()))?;
-    written.push(file.display().to_string());
+    let mut write = |name: String, svg: String| -> Result<(), String> {
+        let file = dir.join(name);
+        std::fs::write(&file, svg).map_err(|e| format!("cannot write {}: {e}", file.display()))?;
+        written.push(file.display().to_string());
+        Ok(())
+    };
+    write(format!("{case}-phase.svg"), svg)?;
+
+    // The sets on the same slice, through the figure the API's plot.svg draws.
+    let mut keys = vec![GridKey::mode(&aut.modes[0].name, "local"), GridKey::mode(&aut.modes[0].name, "safe")];
+    if aut.modes.len() > 1 {
+        keys.push(GridKey::mode(&aut.modes[1].name, "local"));
+    }
+    if let Some(t) = aut.transitions.first() {
+        keys.push(GridKey::transition(&aut.modes[t.from].name, &aut.modes[t.to].name, "unsafe_switching"));
+    }
+    let values = keys
+        .iter()
+        .map(|k| figures::synthesis_grid(aut, synthesis, k).ok_or_else(|| format!("no grid {}", k.file_stem())))
+        .collect::<Result<Vec<_>, _>>()?;
+    let sets = SlicePlan { grids: keys, x: plane.0, y: plane.1, at: at.clone(), size: (900, 650) };
+    write(format!("{case}-sets.svg"), figures::slice_figure(aut, &sets, &values).map_err(|e| e.to_string())?)?;
+
+    // One simulation figure per controller, as `POST .../simulate?format=svg` draws it.
+    let sim_plan = SimulationPlan { x: plane.0, y: plane.1, size: figures::SIMULATION_SIZE };
+    for r in rows {
+        let Some(res) = &r.result else { continue };
+        let safe: Vec<(usize, &[f32])> =
+            figures::visited_modes(aut, res).into_iter().map(|q| (q, synthesis.modes[q].safe.as_slice())).collect();
+        let svg = figures::simulation_figure(aut, &sim_plan, res, &safe).map_err(|e| e.to_string())?;
+        write(format!("{case}-{}.svg", controller_name(r.controller)), svg)?;
+    }
 
     // Constraint and CBF against time, switch times marked.
     let constraint = aut.modes[0].constraint.as_ref();
@@ -223,9 +256,7 @@ pub fn figures(
             true,
             (900, 420),
         )?;
-        let file = dir.join(format!("{case}-constraint.svg"));
-        std::fs::write(&file, svg).map_err(|e| format!("cannot write {}: {e}", file.display()))?;
-        written.push(file.display().to_string());
+        write(format!("{case}-constraint.svg"), svg)?;
     }
     Ok(written)
 }

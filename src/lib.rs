@@ -31,6 +31,7 @@ pub mod barrier;
 pub mod cli;
 pub mod demo;
 pub mod expr;
+pub mod figures;
 pub mod filter;
 pub mod grid;
 pub mod jobs;

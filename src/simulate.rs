@@ -99,6 +99,8 @@ pub struct Trajectory {
     pub mode: Vec<usize>,
     /// The smallest enforced CBF value at each sample.
     pub h: Vec<f64>,
+    /// The filter's barrier (index) that value belongs to: the active CBF.
+    pub active: Vec<Option<usize>>,
     pub switches: Vec<Switch>,
     pub metrics: Metrics,
 }
@@ -138,6 +140,7 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
         u_nom: Vec::new(),
         mode: Vec::new(),
         h: Vec::new(),
+        active: Vec::new(),
         switches: Vec::new(),
         metrics: Metrics {
             min_constraint: None,
@@ -183,7 +186,9 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
         if out.status == QpStatus::Infeasible {
             traj.metrics.infeasible_steps += 1;
         }
-        let h_min = out.constraints.iter().map(|c| c.h).fold(f64::INFINITY, f64::min);
+        let active = out.constraints.iter().min_by(|a, b| a.h.total_cmp(&b.h));
+        let h_min = active.map(|c| c.h).unwrap_or(f64::INFINITY);
+        let active = active.map(|c| c.barrier);
         traj.metrics.min_cbf = traj.metrics.min_cbf.min(h_min);
         traj.t.push(t);
         traj.x.push(x.clone());
@@ -191,6 +196,7 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
         traj.u_nom.push(u_nom.clone());
         traj.mode.push(q);
         traj.h.push(h_min);
+        traj.active.push(active);
 
         if let Some(stop) = &sim.stop {
             if stop.eval(&x) >= 0.0 {

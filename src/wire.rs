@@ -246,6 +246,9 @@ pub struct TrajectoryDoc {
     pub mode: Vec<String>,
     /// The smallest enforced CBF value at each sample.
     pub h: Vec<f64>,
+    /// The CBF that value belongs to (the active constraint), e.g. `refined:dry-ice`.
+    #[serde(default)]
+    pub active_cbf: Vec<Option<String>>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -351,6 +354,7 @@ pub fn trajectory_doc(filter: &SafetyFilter, controller: ControllerDoc, t: &Traj
             u_nom: t.u_nom.clone(),
             mode: t.mode.iter().map(|&q| name(q)).collect(),
             h: t.h.clone(),
+            active_cbf: t.active.iter().map(|a| a.map(|b| filter.barrier_name(b).to_string())).collect(),
         },
         switches: t
             .switches

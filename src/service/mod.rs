@@ -10,6 +10,7 @@ pub mod errors;
 pub mod filter_cache;
 pub mod metrics;
 pub mod openapi;
+pub mod plots;
 pub mod routes;
 pub mod views;
 
@@ -51,6 +52,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("POST", "/v1/automata/{id}/filter"),
     ("POST", "/v1/automata/{id}/filter/batch"),
     ("POST", "/v1/automata/{id}/simulate"),
+    ("GET", "/v1/automata/{id}/plot.svg"),
     ("GET", "/v1/jobs/{id}"),
     ("DELETE", "/v1/jobs/{id}"),
     ("GET", "/healthz"),
@@ -142,7 +144,8 @@ pub fn router(app: AppState) -> Router {
         .route("/v1/automata/{id}/transitions/{from}/{to}/grids/{kind}", get(r::transition_grid))
         .route("/v1/automata/{id}/filter", post(r::filter))
         .route("/v1/automata/{id}/filter/batch", post(r::filter_batch))
-        .route("/v1/automata/{id}/simulate", post(r::simulate))
+        .route("/v1/automata/{id}/simulate", post(plots::simulate))
+        .route("/v1/automata/{id}/plot.svg", get(plots::plot_svg))
         .route("/v1/jobs/{id}", get(r::get_job).delete(r::delete_job))
         .route("/healthz", get(r::healthz))
         .route("/metrics", get(r::metrics))

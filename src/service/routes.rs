@@ -229,7 +229,7 @@ pub async fn delete_job(State(app): State<AppState>, Path(id): Path<String>) -> 
 // ---------------------------------------------------------------------------------------------
 
 /// 404 or 409 for an automaton whose grids cannot be served.
-async fn require_succeeded(app: &AppState, id: &str) -> Result<(), ApiError> {
+pub(crate) async fn require_succeeded(app: &AppState, id: &str) -> Result<(), ApiError> {
     match app.store.job_for_automaton(id).await? {
         Some(j) if j.status == JobStatus::Succeeded => Ok(()),
         Some(j) => Err(ApiError::NotReady { id: id.into(), status: Some(j.status), error: j.error }),
