@@ -11,8 +11,8 @@ use std::path::Path;
 use crate::figures::{self, SimulationPlan, SlicePlan};
 use crate::filter::SafetyFilter;
 use crate::plot::{self, Curve, Layer, Slice};
-use crate::synthesis::GridKey;
 use crate::spec::Automaton;
+use crate::synthesis::GridKey;
 use crate::synthesis::Synthesis;
 use crate::wire::{self, ControllerDoc, SimulateRequest, SimulateResponse};
 
@@ -67,6 +67,15 @@ fn controller_name(c: ControllerDoc) -> &'static str {
         ControllerDoc::SwitchAware => "switch-aware",
         ControllerDoc::SwitchUnaware => "switch-unaware",
         ControllerDoc::Global => "global",
+    }
+}
+
+/// Each controller's colour in the comparison figures, apart from the sets' palette.
+fn controller_colour(c: ControllerDoc) -> plotters::style::RGBColor {
+    match c {
+        ControllerDoc::SwitchAware => plotters::style::RGBColor(0, 0, 0),
+        ControllerDoc::SwitchUnaware => plot::SWITCH_COLOUR,
+        ControllerDoc::Global => plotters::style::RGBColor(117, 62, 170),
     }
 }
 
@@ -180,8 +189,9 @@ pub fn figures(
     let curves: Vec<Curve> = rows
         .iter()
         .filter_map(|r| {
-            r.result.as_ref().map(|res| {
-                Curve::line(
+            r.result.as_ref().map(|res| Curve {
+                colour: Some(controller_colour(r.controller)),
+                ..Curve::line(
                     controller_name(r.controller),
                     res.trajectory.x.iter().map(|x| (x[plane.0], x[plane.1])).collect(),
                     res.switches.iter().map(|s| (s.state[plane.0], s.state[plane.1])).collect(),

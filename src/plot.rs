@@ -98,22 +98,45 @@ pub fn text_width(text: &str, px: u32) -> u32 {
     (text.chars().count() as f64 * px as f64 * 0.54).ceil() as u32
 }
 
-/// Draws a title and an optional subtitle across the top of `area`; returns the area below them.
+/// Breaks `text` into lines of at most `width` pixels at `px`, at "; " and then ", " where it can.
+pub fn wrap(text: &str, width: u32, px: u32) -> Vec<String> {
+    let mut lines: Vec<String> = Vec::new();
+    for (k, part) in text.split("; ").enumerate() {
+        let sep = if k == 0 { "" } else { "; " };
+        for (m, piece) in part.split(", ").enumerate() {
+            let glue = if m == 0 { sep } else { ", " };
+            match lines.last_mut() {
+                Some(line) if text_width(&format!("{line}{glue}{piece}"), px) <= width => {
+                    line.push_str(glue);
+                    line.push_str(piece);
+                }
+                Some(line) => {
+                    line.push_str(glue.trim_end());
+                    lines.push(piece.to_string());
+                }
+                None => lines.push(piece.to_string()),
+            }
+        }
+    }
+    lines
+}
+
+/// Draws a title and an optional subtitle (wrapped to the width) across the top of `area`;
+/// returns the area below them.
 pub fn draw_header<'a>(area: &Area<'a>, title: &str, subtitle: &str) -> Result<Area<'a>, String> {
     let (w, _) = area.dim_in_pixel();
     let mut y = 8i32;
     let centred = |text: &str, px: u32| ((w as i32 - text_width(text, px) as i32) / 2).max(4);
-    area.draw_text(
-        title,
-        &(FONT, TITLE_PX).into_font().style(FontStyle::Bold).color(&BLACK),
-        (centred(title, TITLE_PX), y),
-    )
-    .map_err(draw_err)?;
+    let bold = (FONT, TITLE_PX).into_font().style(FontStyle::Bold).color(&BLACK);
+    area.draw_text(title, &bold, (centred(title, TITLE_PX), y)).map_err(draw_err)?;
     y += TITLE_PX as i32 + 6;
     if !subtitle.is_empty() {
         let style = (FONT, SUBTITLE_PX).into_font().color(&RGBColor(70, 70, 70));
-        area.draw_text(subtitle, &style, (centred(subtitle, SUBTITLE_PX), y)).map_err(draw_err)?;
-        y += SUBTITLE_PX as i32 + 6;
+        for line in wrap(subtitle, w.saturating_sub(16), SUBTITLE_PX) {
+            area.draw_text(&line, &style, (centred(&line, SUBTITLE_PX), y)).map_err(draw_err)?;
+            y += SUBTITLE_PX as i32 + 5;
+        }
+        y += 1;
     }
     Ok(area.split_vertically(y as u32 + 4).1)
 }
@@ -750,6 +773,17 @@ mod tests {
         assert_eq!(number(50.0), "50");
         assert_eq!(number(-0.00001), "0");
         assert_eq!(number(2.5), "2.5");
+    }
+
+    #[test]
+    fn long_subtitles_wrap_at_separators() {
+        let text = "701 samples to t = 13.99 s, 1 switch; sets sliced at theta = -1.1494, v = 3.9474";
+        let lines = wrap(text, text_width("sets sliced at theta = -1.1494,", 13), 13);
+        assert_eq!(
+            lines,
+            ["701 samples to t = 13.99 s,", "1 switch;", "sets sliced at theta = -1.1494,", "v = 3.9474"]
+        );
+        assert_eq!(wrap(text, 10_000, 13), [text]);
     }
 
     #[test]
