@@ -110,6 +110,18 @@ pub struct ServeArgs {
     /// and is queued again.
     #[arg(long, env = "HYCBF_JOB_STALE_SECS", default_value_t = 5)]
     pub job_stale_secs: u64,
+    /// A job interrupted (its process stopped while running it) this many times is failed
+    /// instead of queued again.
+    #[arg(long, env = "HYCBF_JOB_MAX_ATTEMPTS", default_value_t = 5)]
+    pub job_max_attempts: u32,
+    /// Cap on the database file's size in MiB (fractions allowed); a write beyond it fails the
+    /// job with `storage_full`, as a full disk does. Default: no cap.
+    #[arg(long, env = "HYCBF_MAX_DB_MB")]
+    pub max_db_mb: Option<f64>,
+    /// How long a database statement waits for another connection's lock, in milliseconds;
+    /// write transactions are then tried again with back-off.
+    #[arg(long, env = "HYCBF_DB_BUSY_TIMEOUT_MS", default_value_t = 10_000)]
+    pub db_busy_timeout_ms: u64,
 }
 
 /// A command's failure and its exit code.
@@ -261,7 +273,18 @@ async fn serve(db: &Path, args: ServeArgs) -> Result<(), CliError> {
     }
     jobs.solver_priority = args.solver_priority;
     jobs.stale_after = Duration::from_secs(args.job_stale_secs.max(1));
+    jobs.max_attempts = i64::from(args.job_max_attempts.max(1));
     config.jobs = jobs;
+    if let Some(mb) = args.max_db_mb {
+        if !(mb.is_finite() && mb > 0.0) {
+            return Err(CliError::Input {
+                message: format!("--max-db-mb must be a positive number of MiB, got {mb}"),
+                path: None,
+            });
+        }
+        config.store.max_db_bytes = Some((mb * (1u64 << 20) as f64) as u64);
+    }
+    config.store.busy_timeout = Duration::from_millis(args.db_busy_timeout_ms);
     config.filter_cache_bytes = args.filter_cache_mb.saturating_mul(1 << 20);
     config.max_body_bytes = args.max_body_bytes;
     config.max_batch = args.max_batch;

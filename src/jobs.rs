@@ -472,6 +472,12 @@ pub async fn execute(
             };
             let run = || -> Result<EncodedSynthesis, SynthesisError> {
                 let synthesis = synthesizer(&aut, &on_progress, cancel.flag())?;
+                on_progress(&SynthesisProgress {
+                    fraction: 1.0,
+                    stage: STAGE_ENCODING.into(),
+                    step: 0,
+                    residual: None,
+                });
                 Ok(encode_synthesis(&aut, &synthesis))
             };
             let result = catch_unwind(AssertUnwindSafe(|| match &solver_pool {
@@ -506,13 +512,7 @@ pub async fn execute(
     };
 
     let outcome = match result {
-        Ok(Ok(Ok(encoded))) => {
-            if store.finish_success(job, &encoded).await? {
-                JobOutcome::Succeeded
-            } else {
-                JobOutcome::Gone
-            }
-        }
+        Ok(Ok(Ok(encoded))) => store_result(store, job, &encoded).await?,
         Ok(Ok(Err(SynthesisError::Cancelled))) => match cancel.reason() {
             Some(CancelReason::Shutdown) => {
                 if store.requeue(job).await? {
@@ -557,6 +557,40 @@ pub async fn execute(
     };
     Ok(outcome)
 }
+
+/// Writes a finished synthesis: the `storing` stage first (a crash test kills the process there),
+/// then the fenced result transaction. A full disk or an unwritable file fails the job with the
+/// store's message behind a `storage_full:` / `storage_io:` code; the transaction rolled back.
+async fn store_result(store: &Store, job: &ClaimedJob, encoded: &EncodedSynthesis) -> Result<JobOutcome, StoreError> {
+    let storing = SynthesisProgress { fraction: 1.0, stage: STAGE_STORING.into(), step: 0, residual: None };
+    match store.record_progress(job, Some(&storing)).await {
+        Ok(None) => return Ok(JobOutcome::Gone),
+        Ok(Some(_)) => {}
+        Err(e) => tracing::warn!(job_id = %job.id, error = %e, "cannot record progress"),
+    }
+    match store.finish_success(job, encoded).await {
+        Ok(true) => Ok(JobOutcome::Succeeded),
+        Ok(false) => {
+            tracing::warn!(job_id = %job.id, attempt = job.attempts,
+                "the job is no longer ours (reaped and claimed again, or deleted): its result was not written");
+            Ok(JobOutcome::Gone)
+        }
+        Err(e @ (StoreError::Full { .. } | StoreError::Io { .. })) => {
+            let msg = format!("{}: {e}", e.storage_code().unwrap_or("storage_error"));
+            if store.finish_failed(job, &msg).await? {
+                Ok(JobOutcome::Failed(msg))
+            } else {
+                Ok(JobOutcome::Gone)
+            }
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// The progress stage while a finished synthesis is compressed and checksummed.
+pub const STAGE_ENCODING: &str = "encoding";
+/// The progress stage while a finished synthesis is written to the store.
+pub const STAGE_STORING: &str = "storing";
 
 fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {
     if let Some(s) = panic.downcast_ref::<&str>() {

@@ -4,13 +4,19 @@
 //! migrations in `migrations/`, every SQL statement of the crate, the encoding of grids (raw
 //! little-endian `f32`, zlib-compressed, SHA-256 checksum) and their verification on read. The
 //! job state machine's transitions are single statements or `BEGIN IMMEDIATE` transactions, so two
-//! processes sharing a file never both claim a job and a crash never leaves half a result. It must
+//! processes sharing a file never both claim a job and a crash never leaves half a result. The
+//! result write is fenced: it commits only while the job is `running` under the writer's attempt,
+//! and it records a row in `completions` in the same transaction, so a job completes once. Write
+//! transactions are retried with bounded exponential back-off on SQLITE_BUSY / SQLITE_LOCKED and
+//! pool time-outs; a full disk (or `max_db_bytes`) is `StoreError::Full` after a rollback. It must
 //! not run syntheses, know about HTTP, or hold anything in memory beyond the pool.
 
+use std::future::Future;
 use std::io::{Read, Write};
 use std::path::Path;
 use std::str::FromStr;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
@@ -36,6 +42,119 @@ pub enum StoreError {
     CorruptGrid { automaton: String, grid: String, reason: String },
     #[error("the stored record of {what} is unreadable: {reason}")]
     CorruptRecord { what: String, reason: String },
+    /// SQLITE_FULL: the disk, or the `max_db_bytes` cap, has no room; the transaction rolled back.
+    #[error(
+        "the database is full (the disk or the configured size cap, --max-db-mb, has no room) while writing {what}; \
+         nothing of it was kept and the database is intact; free disk space or raise the cap, then retry ({cause})"
+    )]
+    Full { what: String, cause: String },
+    /// SQLITE_IOERR: the file could not be written; the transaction rolled back.
+    #[error(
+        "the database file could not be written while writing {what} ({cause}); nothing of it was kept; \
+         check the disk holding the database"
+    )]
+    Io { what: String, cause: String },
+    /// SQLITE_BUSY / SQLITE_LOCKED (or no free connection) on every try.
+    #[error(
+        "the database stayed locked by another connection while writing {what}, through {tries} tries over \
+         {waited_ms} ms ({cause})"
+    )]
+    Busy { what: String, tries: u32, waited_ms: u128, cause: String },
+}
+
+impl StoreError {
+    /// The short code of a storage failure (`storage_full`, `storage_io`, `storage_busy`), if it is one.
+    pub fn storage_code(&self) -> Option<&'static str> {
+        match self {
+            StoreError::Full { .. } => Some("storage_full"),
+            StoreError::Io { .. } => Some("storage_io"),
+            StoreError::Busy { .. } => Some("storage_busy"),
+            _ => None,
+        }
+    }
+}
+
+/// How a failed write is handled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum WriteFailure {
+    /// Another connection holds the lock, or no connection was free: try again later.
+    Busy,
+    Full,
+    Io,
+    Other,
+}
+
+fn write_failure(e: &StoreError) -> WriteFailure {
+    let StoreError::Database(e) = e else { return WriteFailure::Other };
+    match e {
+        sqlx::Error::PoolTimedOut => WriteFailure::Busy,
+        sqlx::Error::Database(db) => {
+            let code = db.code().and_then(|c| c.parse::<i32>().ok()).unwrap_or(0);
+            // The primary result code is the low byte of the extended one.
+            match code & 0xff {
+                5 | 6 => WriteFailure::Busy,
+                13 => WriteFailure::Full,
+                10 => WriteFailure::Io,
+                _ => WriteFailure::Other,
+            }
+        }
+        _ => WriteFailure::Other,
+    }
+}
+
+/// How the store connects, and how hard it tries before a write gives up.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoreOptions {
+    /// How long one statement waits for another connection's lock (SQLite's busy timeout).
+    pub busy_timeout: Duration,
+    /// How many times a write transaction is tried again after SQLITE_BUSY / SQLITE_LOCKED or a
+    /// pool time-out.
+    pub write_retries: u32,
+    /// The first pause before a retry; it doubles with each retry up to `retry_max_pause`.
+    pub retry_base: Duration,
+    pub retry_max_pause: Duration,
+    /// A cap on the size of the database file in bytes (`PRAGMA max_page_count` on every
+    /// connection); writes beyond it fail with SQLITE_FULL as on a full disk.
+    pub max_db_bytes: Option<u64>,
+    /// How long a caller waits for a free connection.
+    pub acquire_timeout: Duration,
+}
+
+impl Default for StoreOptions {
+    fn default() -> Self {
+        StoreOptions {
+            busy_timeout: Duration::from_secs(10),
+            write_retries: 6,
+            retry_base: Duration::from_millis(25),
+            retry_max_pause: Duration::from_secs(2),
+            max_db_bytes: None,
+            acquire_timeout: Duration::from_secs(30),
+        }
+    }
+}
+
+/// One committed result of a job (a row of `completions`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Completion {
+    pub job_id: String,
+    pub automaton_id: String,
+    /// The attempt whose result was committed.
+    pub attempt: i64,
+    /// The process that wrote it.
+    pub pid: i64,
+    pub grids: i64,
+    pub completed_at: i64,
+}
+
+/// What `verify_all_grids` found.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct GridAudit {
+    /// Grids whose values decompressed to the recorded length and SHA-256.
+    pub verified: usize,
+    /// Raw bytes checked.
+    pub raw_bytes: u64,
+    /// Every grid that did not verify, as `automaton/grid: reason`.
+    pub corrupt: Vec<String>,
 }
 
 fn corrupt(what: impl Into<String>, reason: impl ToString) -> StoreError {
@@ -424,26 +543,97 @@ fn grid_from_row(row: &sqlx::sqlite::SqliteRow, with_data: bool) -> Result<Encod
 #[derive(Debug, Clone)]
 pub struct Store {
     pool: SqlitePool,
+    options: Arc<StoreOptions>,
+    /// Write transactions tried again after a busy or locked database, since opening.
+    busy_retries: Arc<AtomicU64>,
 }
 
 impl Store {
     /// Opens (creating if needed) the database file and brings its schema up to date.
     pub async fn open(path: &Path) -> Result<Store, StoreError> {
-        let options = SqliteConnectOptions::new()
+        Store::open_with(path, StoreOptions::default()).await
+    }
+
+    /// `open` with explicit connection and retry settings.
+    pub async fn open_with(path: &Path, options: StoreOptions) -> Result<Store, StoreError> {
+        let connect = SqliteConnectOptions::new()
             .filename(path)
             .create_if_missing(true)
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Full)
-            .busy_timeout(Duration::from_secs(10))
+            .busy_timeout(options.busy_timeout)
             .foreign_keys(true);
+        let max_db_bytes = options.max_db_bytes;
         let pool = SqlitePoolOptions::new()
             .max_connections(8)
             .min_connections(1)
-            .connect_with(options)
+            .acquire_timeout(options.acquire_timeout)
+            .after_connect(move |conn, _| {
+                Box::pin(async move {
+                    if let Some(bytes) = max_db_bytes {
+                        let page: i64 = sqlx::query_scalar("PRAGMA page_size").fetch_one(&mut *conn).await?;
+                        let pages = (bytes / page.max(512) as u64).max(1);
+                        // SQLite keeps the current size when the cap is below it.
+                        sqlx::query(&format!("PRAGMA max_page_count = {pages}")).execute(&mut *conn).await?;
+                    }
+                    Ok(())
+                })
+            })
+            .connect_with(connect)
             .await
             .map_err(|source| StoreError::Open { path: path.display().to_string(), source })?;
         sqlx::migrate!().run(&pool).await?;
-        Ok(Store { pool })
+        Ok(Store { pool, options: Arc::new(options), busy_retries: Arc::new(AtomicU64::new(0)) })
+    }
+
+    /// The settings the store was opened with.
+    pub fn options(&self) -> &StoreOptions {
+        &self.options
+    }
+
+    /// Write transactions tried again after a busy or locked database since the store was opened.
+    pub fn busy_retries(&self) -> u64 {
+        self.busy_retries.load(Ordering::Relaxed)
+    }
+
+    /// Runs a write transaction (`attempt` must begin, and commit or roll back, its own), trying
+    /// it again with exponential back-off while the database is busy or locked. A full disk or an
+    /// I/O error is reported as `Full` / `Io` naming `what` was written.
+    async fn write<T, F, Fut>(&self, what: impl Fn() -> String, mut attempt: F) -> Result<T, StoreError>
+    where
+        F: FnMut() -> Fut,
+        Fut: Future<Output = Result<T, StoreError>>,
+    {
+        let started = std::time::Instant::now();
+        let mut pause = self.options.retry_base;
+        let mut tries = 0u32;
+        loop {
+            tries += 1;
+            let e = match attempt().await {
+                Ok(v) => return Ok(v),
+                Err(e) => e,
+            };
+            match write_failure(&e) {
+                WriteFailure::Busy if tries <= self.options.write_retries => {
+                    self.busy_retries.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(what = %what(), try_number = tries, pause_ms = pause.as_millis() as u64, error = %e,
+                        "database busy; retrying the write");
+                    tokio::time::sleep(pause).await;
+                    pause = (pause * 2).min(self.options.retry_max_pause);
+                }
+                WriteFailure::Busy => {
+                    return Err(StoreError::Busy {
+                        what: what(),
+                        tries,
+                        waited_ms: started.elapsed().as_millis(),
+                        cause: e.to_string(),
+                    })
+                }
+                WriteFailure::Full => return Err(StoreError::Full { what: what(), cause: e.to_string() }),
+                WriteFailure::Io => return Err(StoreError::Io { what: what(), cause: e.to_string() }),
+                WriteFailure::Other => return Err(e),
+            }
+        }
     }
 
     /// Closes every connection (waits for statements in flight).
@@ -460,6 +650,10 @@ impl Store {
     /// leaves everything as it is, unless its job failed or was cancelled: then the job is queued
     /// again (same id, error cleared), since re-submitting is how a user asks for another try.
     pub async fn submit(&self, doc: &SpecDoc) -> Result<Submission, StoreError> {
+        self.write(|| format!("the spec `{}` and its job", doc.name), || self.submit_once(doc)).await
+    }
+
+    async fn submit_once(&self, doc: &SpecDoc) -> Result<Submission, StoreError> {
         let id = doc.content_id();
         // The hash input (`canonical_json`) writes every number as a float, which `points` cannot
         // be read back from; the stored text is the spec with defaults filled, which can.
@@ -575,7 +769,18 @@ impl Store {
 
     /// Deletes an automaton with its job, grids and report. False when there was none.
     pub async fn delete_automaton(&self, id: &str) -> Result<bool, StoreError> {
-        let n = sqlx::query("DELETE FROM automata WHERE id = ?").bind(id).execute(&self.pool).await?.rows_affected();
+        let n = self
+            .write(
+                || format!("the deletion of automaton {id}"),
+                || async move {
+                    Ok(sqlx::query("DELETE FROM automata WHERE id = ?")
+                        .bind(id)
+                        .execute(&self.pool)
+                        .await?
+                        .rows_affected())
+                },
+            )
+            .await?;
         Ok(n > 0)
     }
 
@@ -606,6 +811,10 @@ impl Store {
     }
 
     async fn claim(&self, select: &str, job_id: Option<&str>) -> Result<Option<ClaimedJob>, StoreError> {
+        self.write(|| "the claim of a queued job".to_string(), || self.claim_once(select, job_id)).await
+    }
+
+    async fn claim_once(&self, select: &str, job_id: Option<&str>) -> Result<Option<ClaimedJob>, StoreError> {
         let now = now_ms();
         let sql = format!(
             "UPDATE jobs SET status = 'running', attempts = attempts + 1, started_at = ?1, heartbeat_at = ?1, \
@@ -665,10 +874,25 @@ impl Store {
         row.map(|r| Ok(r.try_get::<i64, _>("cancel_requested")? != 0)).transpose()
     }
 
-    /// Stores a synthesis's grids and report and marks its job succeeded, in one transaction.
-    /// False (and nothing written) when the job is no longer running here: deleted meanwhile, or
-    /// finished by another worker.
+    /// Stores a synthesis's grids and report, marks its job succeeded and records the completion,
+    /// in one transaction. The write is fenced: it commits only if the job is still `running`
+    /// under this claim's attempt. False (and nothing written) when it is not: deleted meanwhile,
+    /// or reaped as stale and claimed again (by this process or another), so a worker that lost
+    /// its claim can never complete the job a second time.
     pub async fn finish_success(&self, job: &ClaimedJob, result: &EncodedSynthesis) -> Result<bool, StoreError> {
+        let what = || {
+            let bytes: usize = result.grids.iter().map(|g| g.data.len()).sum();
+            format!(
+                "the result of job {} ({} grids, {bytes} compressed bytes, and the report of automaton {})",
+                job.id,
+                result.grids.len(),
+                job.automaton_id
+            )
+        };
+        self.write(what, || self.finish_success_once(job, result)).await
+    }
+
+    async fn finish_success_once(&self, job: &ClaimedJob, result: &EncodedSynthesis) -> Result<bool, StoreError> {
         let now = now_ms();
         let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
         let updated = sqlx::query(
@@ -710,6 +934,17 @@ impl Store {
             .bind(now)
             .execute(&mut *tx)
             .await?;
+        sqlx::query(
+            "INSERT INTO completions (job_id, automaton_id, attempt, pid, grids, completed_at) VALUES (?, ?, ?, ?, ?, ?)",
+        )
+        .bind(&job.id)
+        .bind(&job.automaton_id)
+        .bind(job.attempts)
+        .bind(i64::from(std::process::id()))
+        .bind(result.grids.len() as i64)
+        .bind(now)
+        .execute(&mut *tx)
+        .await?;
         tx.commit().await?;
         Ok(true)
     }
@@ -725,6 +960,10 @@ impl Store {
     }
 
     async fn finish(&self, job: &ClaimedJob, status: &str, error: Option<&str>) -> Result<bool, StoreError> {
+        self.write(|| format!("the end ({status}) of job {}", job.id), || self.finish_once(job, status, error)).await
+    }
+
+    async fn finish_once(&self, job: &ClaimedJob, status: &str, error: Option<&str>) -> Result<bool, StoreError> {
         let now = now_ms();
         let n = sqlx::query(
             "UPDATE jobs SET status = ?, error = ?, finished_at = ?, heartbeat_at = ? \
@@ -744,20 +983,31 @@ impl Store {
 
     /// Puts a running job back in the queue (at its old place) so it resumes later.
     pub async fn requeue(&self, job: &ClaimedJob) -> Result<bool, StoreError> {
-        let n = sqlx::query(
-            "UPDATE jobs SET status = 'queued', cancel_requested = 0, progress_stage = 'interrupted', heartbeat_at = NULL \
-             WHERE id = ? AND status = 'running' AND attempts = ?",
-        )
-        .bind(&job.id)
-        .bind(job.attempts)
-        .execute(&self.pool)
-        .await?
-        .rows_affected();
+        let n = self
+            .write(
+                || format!("the re-queueing of job {}", job.id),
+                || async move {
+                    Ok(sqlx::query(
+                        "UPDATE jobs SET status = 'queued', cancel_requested = 0, progress_stage = 'interrupted', \
+                         heartbeat_at = NULL WHERE id = ? AND status = 'running' AND attempts = ?",
+                    )
+                    .bind(&job.id)
+                    .bind(job.attempts)
+                    .execute(&self.pool)
+                    .await?
+                    .rows_affected())
+                },
+            )
+            .await?;
         Ok(n == 1)
     }
 
     /// Cancels a queued job at once, or flags a running one for its worker.
     pub async fn request_cancel(&self, job_id: &str) -> Result<CancelOutcome, StoreError> {
+        self.write(|| format!("the cancellation of job {job_id}"), || self.request_cancel_once(job_id)).await
+    }
+
+    async fn request_cancel_once(&self, job_id: &str) -> Result<CancelOutcome, StoreError> {
         let now = now_ms();
         let n = sqlx::query("UPDATE jobs SET status = 'cancelled', finished_at = ? WHERE id = ? AND status = 'queued'")
             .bind(now)
@@ -781,7 +1031,7 @@ impl Store {
             Some(j) if j.status == JobStatus::Running => CancelOutcome::Requested,
             Some(j) if j.status == JobStatus::Queued => {
                 // Lost a race with a claim and a requeue; try once more.
-                return Box::pin(self.request_cancel(job_id)).await;
+                return Box::pin(self.request_cancel_once(job_id)).await;
             }
             Some(j) => CancelOutcome::Finished(j.status),
         })
@@ -812,11 +1062,13 @@ impl Store {
             }
             let guard = "WHERE id = ? AND status = 'running' AND (heartbeat_at IS NULL OR heartbeat_at < ?)";
             let requeued = attempts < max_attempts;
-            let n = if requeued {
+            let idr = id.as_str();
+            let n = self.write(|| format!("the reclaiming of stale job {idr}"), || async move {
+            Ok(if requeued {
                 sqlx::query(&format!(
                     "UPDATE jobs SET status = 'queued', cancel_requested = 0, progress_stage = 'interrupted' {guard}"
                 ))
-                .bind(&id)
+                .bind(idr)
                 .bind(cutoff)
                 .execute(&self.pool)
                 .await?
@@ -829,12 +1081,13 @@ impl Store {
                 sqlx::query(&format!("UPDATE jobs SET status = 'failed', error = ?, finished_at = ? {guard}"))
                     .bind(msg)
                     .bind(now_ms())
-                    .bind(&id)
+                    .bind(idr)
                     .bind(cutoff)
                     .execute(&self.pool)
                     .await?
                     .rows_affected()
-            };
+            })
+            }).await?;
             if n == 1 {
                 out.push(Reclaimed { job_id: id, requeued });
             }
@@ -903,6 +1156,70 @@ impl Store {
             .bind(automaton_id)
             .fetch_optional(&self.pool)
             .await?)
+    }
+
+    /// The committed results of a job (one row per completion; a correct store has at most one).
+    pub async fn completions(&self, job_id: &str) -> Result<Vec<Completion>, StoreError> {
+        let rows = sqlx::query(
+            "SELECT job_id, automaton_id, attempt, pid, grids, completed_at FROM completions WHERE job_id = ? \
+             ORDER BY rowid",
+        )
+        .bind(job_id)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(Completion {
+                    job_id: r.try_get("job_id")?,
+                    automaton_id: r.try_get("automaton_id")?,
+                    attempt: r.try_get("attempt")?,
+                    pid: r.try_get("pid")?,
+                    grids: r.try_get("grids")?,
+                    completed_at: r.try_get("completed_at")?,
+                })
+            })
+            .collect()
+    }
+
+    /// Decompresses every stored grid and checks its length and SHA-256 (one grid in memory at a time).
+    pub async fn verify_all_grids(&self) -> Result<GridAudit, StoreError> {
+        let keys = sqlx::query("SELECT rowid AS r FROM grids ORDER BY rowid").fetch_all(&self.pool).await?;
+        let mut audit = GridAudit::default();
+        for k in keys {
+            let rowid: i64 = k.try_get("r")?;
+            let Some(row) = sqlx::query(
+                "SELECT automaton_id, mode, to_mode, kind, shape, bounds, checksum, raw_bytes, \
+                 length(data) AS stored_bytes, data FROM grids WHERE rowid = ?",
+            )
+            .bind(rowid)
+            .fetch_optional(&self.pool)
+            .await?
+            else {
+                continue;
+            };
+            let automaton: String = row.try_get("automaton_id")?;
+            let checked = grid_from_row(&row, true).and_then(|g| g.decode(&automaton).map(|_| g.meta.raw_bytes));
+            match checked {
+                Ok(raw) => {
+                    audit.verified += 1;
+                    audit.raw_bytes += raw as u64;
+                }
+                Err(e) => audit.corrupt.push(e.to_string()),
+            }
+        }
+        Ok(audit)
+    }
+
+    /// SQLite's `PRAGMA integrity_check`: `["ok"]` for a sound file, else the problems found.
+    pub async fn integrity_check(&self) -> Result<Vec<String>, StoreError> {
+        Ok(sqlx::query_scalar("PRAGMA integrity_check").fetch_all(&self.pool).await?)
+    }
+
+    /// The size of the database in bytes (pages in use and free, without the WAL).
+    pub async fn size_bytes(&self) -> Result<u64, StoreError> {
+        let pages: i64 = sqlx::query_scalar("PRAGMA page_count").fetch_one(&self.pool).await?;
+        let page: i64 = sqlx::query_scalar("PRAGMA page_size").fetch_one(&self.pool).await?;
+        Ok((pages.max(0) * page.max(0)) as u64)
     }
 
     /// Everything needed to rebuild a succeeded synthesis: the spec, the grids and the report.

@@ -147,6 +147,10 @@ impl ApiError {
                 tracing::error!(%automaton, %grid, %reason, "corrupt grid");
                 (StatusCode::INTERNAL_SERVER_ERROR, "corrupt_grid".into(), message, None, None)
             }
+            E::Store(e @ StoreError::Full { .. }) => {
+                tracing::error!(error = %e, "database full");
+                (StatusCode::INSUFFICIENT_STORAGE, "storage_full".into(), e.to_string(), None, None)
+            }
             E::Store(e) => {
                 tracing::error!(error = %e, "store error");
                 (

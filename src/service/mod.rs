@@ -31,7 +31,7 @@ use tokio::net::TcpListener;
 
 use crate::jobs::{JobConfig, JobPool};
 use crate::spec::SpecLimits;
-use crate::store::{Store, StoreError};
+use crate::store::{Store, StoreError, StoreOptions};
 
 use filter_cache::FilterCache;
 use metrics::Metrics;
@@ -75,6 +75,8 @@ pub struct ServiceConfig {
     pub spec_limits: SpecLimits,
     /// How long a shutdown waits for connections to drain and workers to put their jobs back.
     pub shutdown_grace: Duration,
+    /// Busy timeout, write retries and size cap of the store.
+    pub store: StoreOptions,
 }
 
 impl ServiceConfig {
@@ -88,6 +90,7 @@ impl ServiceConfig {
             inline_batch_bytes: 16 << 10,
             spec_limits: SpecLimits::default(),
             shutdown_grace: Duration::from_secs(10),
+            store: StoreOptions::default(),
         }
     }
 }
@@ -289,7 +292,7 @@ pub async fn run(
     listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServiceError> {
-    let store = Store::open(&config.db).await?;
+    let store = Store::open_with(&config.db, config.store.clone()).await?;
     // Jobs left running by a process that died: queued again at once if their heartbeat is stale
     // (the reaper catches the rest once it is).
     let stale_ms = config.jobs.stale_after.as_millis() as i64;
