@@ -576,7 +576,7 @@ async fn store_result(store: &Store, job: &ClaimedJob, encoded: &EncodedSynthesi
             Ok(JobOutcome::Gone)
         }
         Err(e @ (StoreError::Full { .. } | StoreError::Io { .. })) => {
-            let msg = format!("{}: {e}", e.storage_code().unwrap_or("storage_error"));
+            let msg = format!("{}: {e}; POST the spec again to retry", e.storage_code().unwrap_or("storage_error"));
             if store.finish_failed(job, &msg).await? {
                 Ok(JobOutcome::Failed(msg))
             } else {
