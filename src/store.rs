@@ -21,8 +21,9 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
+use sqlx::sqlite::SqliteConnection;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous};
-use sqlx::Row;
+use sqlx::{Connection, Row};
 use thiserror::Error;
 
 use crate::grid::ValueGrid;
@@ -539,6 +540,14 @@ fn grid_from_row(row: &sqlx::sqlite::SqliteRow, with_data: bool) -> Result<Encod
     })
 }
 
+/// Closes a connection instead of returning it to the pool once a transaction on it failed. After
+/// SQLITE_FULL or an I/O error SQLite may roll the transaction back by itself; sqlx's ROLLBACK
+/// then fails and it keeps counting the transaction as open, so every later `BEGIN` on that
+/// connection would fail ("begin_with at non-zero transaction depth"). A fresh connection is cheap.
+fn discard_after_failed_transaction(conn: &mut sqlx::pool::PoolConnection<sqlx::Sqlite>) {
+    conn.close_on_drop();
+}
+
 /// Handle on one database file; cheap to clone.
 #[derive(Debug, Clone)]
 pub struct Store {
@@ -654,12 +663,21 @@ impl Store {
     }
 
     async fn submit_once(&self, doc: &SpecDoc) -> Result<Submission, StoreError> {
+        let mut conn = self.pool.acquire().await?;
+        let r = Self::submit_tx(&mut conn, doc).await;
+        if r.is_err() {
+            discard_after_failed_transaction(&mut conn);
+        }
+        r
+    }
+
+    async fn submit_tx(conn: &mut SqliteConnection, doc: &SpecDoc) -> Result<Submission, StoreError> {
         let id = doc.content_id();
         // The hash input (`canonical_json`) writes every number as a float, which `points` cannot
         // be read back from; the stored text is the spec with defaults filled, which can.
         let canonical = serde_json::to_string(doc).expect("a spec always serialises");
         let now = now_ms();
-        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
         let inserted = sqlx::query(
             "INSERT INTO automata (id, name, spec, created_at) VALUES (?, ?, ?, ?) ON CONFLICT (id) DO NOTHING",
         )
@@ -893,8 +911,21 @@ impl Store {
     }
 
     async fn finish_success_once(&self, job: &ClaimedJob, result: &EncodedSynthesis) -> Result<bool, StoreError> {
+        let mut conn = self.pool.acquire().await?;
+        let r = Self::finish_success_tx(&mut conn, job, result).await;
+        if r.is_err() {
+            discard_after_failed_transaction(&mut conn);
+        }
+        r
+    }
+
+    async fn finish_success_tx(
+        conn: &mut SqliteConnection,
+        job: &ClaimedJob,
+        result: &EncodedSynthesis,
+    ) -> Result<bool, StoreError> {
         let now = now_ms();
-        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
         let updated = sqlx::query(
             "UPDATE jobs SET status = 'succeeded', finished_at = ?1, heartbeat_at = ?1, progress_fraction = 1, \
              progress_stage = 'done', error = NULL WHERE id = ?2 AND status = 'running' AND attempts = ?3",

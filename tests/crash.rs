@@ -129,6 +129,14 @@ impl Proc {
     }
 }
 
+impl Drop for Proc {
+    /// A failing test must not leave its server running (it would keep the files open).
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
 fn tail(log: &Path) -> String {
     let s = std::fs::read_to_string(log).unwrap_or_default();
     let lines: Vec<&str> = s.lines().collect();
@@ -579,10 +587,19 @@ async fn a_reaped_workers_result_is_refused() {
 
 /// Runs a full-database scenario against a server on `db`: `capped` are the extra serve flags
 /// under which the big job's result does not fit, `uncapped` those with room again.
-async fn full_database_scenario(db: &Path, log: &Path, capped: Vec<String>, make_room: impl FnOnce()) {
+/// `small_fits`: a small result still fits in what is left after the failed write (true under the
+/// page cap; on a full file system the failed write's WAL frames took the space).
+async fn full_database_scenario(
+    db: &Path,
+    log: &Path,
+    capped: Vec<String>,
+    small_fits: bool,
+    room_while_running: bool,
+    make_room: impl FnOnce(),
+) {
     let c = client();
     let big = acc("full-big", [31, 41, 41], 6.0);
-    let small = acc("full-small", [8, 11, 11], 3.0);
+    let small = acc("full-small", [8, 11, 11], 2.5);
     let cap: Vec<&str> = capped.iter().map(|s| s.as_str()).collect();
     let srv = Proc::start(db, log, &cap).await;
     let b = submit(&c, &srv, &big).await;
@@ -626,21 +643,34 @@ async fn full_database_scenario(db: &Path, log: &Path, capped: Vec<String>, make
         assert!(store.verify_all_grids().await.unwrap().corrupt.is_empty());
         store.close().await;
     }
-    // A small job still fits in what is left.
-    let s_ack = submit(&c, &srv, &small).await;
-    wait_all_succeeded(&c, &srv, std::slice::from_ref(&s_ack), Duration::from_secs(60), log).await;
-    srv.stop();
-
-    // With room again, POSTing the spec again retries it and it succeeds.
-    make_room();
-    let srv = Proc::start(db, log, &[]).await;
+    let mut later = Vec::new();
+    if small_fits {
+        later.push(submit(&c, &srv, &small).await);
+        wait_all_succeeded(&c, &srv, &later, Duration::from_secs(60), log).await;
+    }
+    // With room again (on a file system: while the server runs, so its pooled connections that
+    // saw the failure are used again), POSTing the spec again retries it and it succeeds, as do
+    // new jobs.
+    let srv = if room_while_running {
+        make_room();
+        srv
+    } else {
+        srv.stop();
+        make_room();
+        Proc::start(db, log, &[]).await
+    };
+    for k in 0..6 {
+        later.push(submit(&c, &srv, &acc(&format!("full-after-{k}"), [8, 11, 11], 3.0 + 0.25 * k as f64)).await);
+    }
     let again = submit(&c, &srv, &big).await;
     assert_eq!(again.job_id, b.job_id, "the same job is queued again");
-    wait_all_succeeded(&c, &srv, std::slice::from_ref(&again), Duration::from_secs(120), log).await;
+    later.push(again.clone());
+    wait_all_succeeded(&c, &srv, &later, Duration::from_secs(120), log).await;
     assert_eq!(download_and_verify(&c, &srv, &again.id).await, 10);
     srv.stop();
-    let (verified, _) = audit(db, &[again, s_ack]).await;
-    assert_eq!(verified, 30);
+    let (verified, completions) = audit(db, &later).await;
+    assert_eq!(completions, later.len());
+    assert_eq!(verified, 10 * (later.len() + 1), "the first automaton's grids and every later one's");
 }
 
 /// Stores a first automaton with no cap, and returns the database size and that result's bytes.
@@ -668,7 +698,7 @@ async fn a_full_database_fails_the_job_cleanly_and_keeps_the_store_intact() {
     // Room for the spec and the job, and for half of a result like the first one.
     let cap_mb = (size + grids / 2) as f64 / (1u64 << 20) as f64;
     println!("full database: {size} bytes after the first automaton ({grids} of grids); cap {cap_mb:.3} MiB");
-    full_database_scenario(&db, &log, vec!["--max-db-mb".into(), format!("{cap_mb}")], || {}).await;
+    full_database_scenario(&db, &log, vec!["--max-db-mb".into(), format!("{cap_mb}")], true, false, || {}).await;
 }
 
 /// The same on a real full file system. Needs root (it mounts a tmpfs):
@@ -704,5 +734,5 @@ async fn a_full_tmpfs_fails_the_job_cleanly_and_keeps_the_store_intact() {
     resize(kib);
     println!("tmpfs: {size} bytes of database ({grids} of grids, {used} bytes of files); tmpfs now {kib} KiB");
     let remount = move || resize(64 << 10);
-    full_database_scenario(&db, &log, vec![], remount).await;
+    full_database_scenario(&db, &log, vec![], false, true, remount).await;
 }
