@@ -644,6 +644,25 @@ async fn full_database_scenario(
         store.close().await;
     }
     let mut later = Vec::new();
+    let mut small_posted = false;
+    if !small_fits {
+        // The file system is full: a POST is refused with 507 storage_full (not a bare 500), or
+        // stored if its few pages still fit.
+        let r = c.post(srv.url("/v1/automata")).json(&small).send().await.unwrap();
+        let status = r.status().as_u16();
+        let body: Value = r.json().await.unwrap();
+        if status == 507 {
+            assert_eq!(body["error"]["code"], "storage_full", "{body}");
+            let msg = body["error"]["message"].as_str().unwrap();
+            assert!(msg.contains("the database is full") && msg.contains("the spec `full-small`"), "{msg}");
+            println!("full file system: POST answered 507: {msg}");
+        } else {
+            assert!(status == 202, "{status} {body}");
+            println!("full file system: a small POST still fitted");
+            // Its job may fail with storage_full before there is room; it is POSTed again below.
+            small_posted = true;
+        }
+    }
     if small_fits {
         later.push(submit(&c, &srv, &small).await);
         wait_all_succeeded(&c, &srv, &later, Duration::from_secs(60), log).await;
@@ -659,6 +678,9 @@ async fn full_database_scenario(
         make_room();
         Proc::start(db, log, &[]).await
     };
+    if small_posted {
+        later.push(submit(&c, &srv, &small).await);
+    }
     for k in 0..6 {
         later.push(submit(&c, &srv, &acc(&format!("full-after-{k}"), [8, 11, 11], 3.0 + 0.25 * k as f64)).await);
     }
@@ -735,4 +757,49 @@ async fn a_full_tmpfs_fails_the_job_cleanly_and_keeps_the_store_intact() {
     println!("tmpfs: {size} bytes of database ({grids} of grids, {used} bytes of files); tmpfs now {kib} KiB");
     let remount = move || resize(64 << 10);
     full_database_scenario(&db, &log, vec![], false, true, remount).await;
+}
+
+/// A POST that cannot be stored for lack of room answers 507 `storage_full`, and the server keeps
+/// serving what it has.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_post_to_a_full_database_answers_507() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("post-full.db");
+    let log = dir.path().join("server.log");
+    let size = {
+        let store = Store::open(&db).await.unwrap();
+        let s = store.size_bytes().await.unwrap();
+        store.close().await;
+        s
+    };
+    let cap_mb = format!("{}", (size + (48 << 10)) as f64 / (1u64 << 20) as f64);
+    let srv = Proc::start(&db, &log, &["--workers", "1", "--max-db-mb", &cap_mb]).await;
+    let c = client();
+    let mut stored = Vec::new();
+    let refused = loop {
+        assert!(stored.len() < 500, "48 KiB cannot hold 500 specs");
+        let spec = acc(&format!("fill-{}", stored.len()), [8, 11, 11], 3.0);
+        let r = c.post(srv.url("/v1/automata")).json(&spec).send().await.unwrap();
+        let status = r.status().as_u16();
+        let body: Value = r.json().await.unwrap();
+        match status {
+            202 => stored.push(body["job_id"].as_str().unwrap().to_string()),
+            507 => break body,
+            _ => panic!("{status} {body}"),
+        }
+    };
+    assert_eq!(refused["error"]["code"], "storage_full", "{refused}");
+    let msg = refused["error"]["message"].as_str().unwrap();
+    assert!(msg.contains(&format!("while writing the spec `fill-{}` and its job", stored.len())), "{msg}");
+    println!("POST to a full database after {} stored specs: 507 {msg}", stored.len());
+    // Everything acknowledged is still there and the server is healthy.
+    for j in &stored {
+        assert_eq!(get_json(&c, &srv.url(&format!("/v1/jobs/{j}"))).await.0, 200);
+    }
+    assert_eq!(get_json(&c, &srv.url("/healthz")).await.1["status"], "ok");
+    srv.stop();
+    let store = Store::open(&db).await.unwrap();
+    assert_eq!(store.integrity_check().await.unwrap(), ["ok"]);
+    assert!(store.verify_all_grids().await.unwrap().corrupt.is_empty());
+    store.close().await;
 }
