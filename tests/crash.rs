@@ -315,7 +315,7 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once() {
             }
             // The moment a result is being encoded or written.
             1 => {
-                let until = Instant::now() + Duration::from_secs(6);
+                let until = Instant::now() + Duration::from_secs(4);
                 loop {
                     let s = snapshot(&c, &srv, &acked).await;
                     if Instant::now() > until || s.iter().any(|j| j.1 == "running" && is_storing(&j.2)) {
@@ -326,7 +326,7 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once() {
             }
             // A random moment while a solver runs.
             _ => {
-                let until = Instant::now() + Duration::from_secs(4);
+                let until = Instant::now() + Duration::from_secs(3);
                 loop {
                     let s = snapshot(&c, &srv, &acked).await;
                     if Instant::now() > until || s.iter().any(|j| j.1 == "running" && j.2.starts_with("refine")) {
