@@ -111,6 +111,8 @@ pub struct AppInner {
     pub store: Store,
     pub jobs: JobPool,
     pub filters: FilterCache,
+    /// Decoded grids for the picture routes.
+    pub plot_grids: plots::GridCache,
     pub metrics: Metrics,
     pub config: ServiceConfig,
     stopping: AtomicBool,
@@ -307,6 +309,7 @@ pub async fn run(
         store: store.clone(),
         jobs,
         filters: FilterCache::new(config.filter_cache_bytes),
+        plot_grids: plots::GridCache::new(config.filter_cache_bytes / 4),
         metrics: Metrics::default(),
         config: config.clone(),
         stopping: AtomicBool::new(false),

@@ -2,9 +2,15 @@
 //! with `format=svg` (the JSON simulate is `routes::simulate`, unchanged).
 //!
 //! Owns: reading the query string into a `figures::FigureQuery`, loading exactly the grids a
-//! figure needs from the store (decoded and checksum-verified, off the async runtime), and
-//! answering `image/svg+xml`. The command line's `hycbf plot` loads through the same functions.
+//! figure needs from the store (decoded and checksum-verified, off the async runtime) and keeping
+//! the decoded grids in a small least-recently-used cache keyed by their checksum (so a dashboard
+//! moving a slider does not decode the same grids again, and a stale entry can never be served),
+//! and answering `image/svg+xml`. The command line's `hycbf plot` loads through the same functions.
 //! It must not draw: composition lives in `figures`, drawing in `plot`.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{Path, Query, State};
@@ -61,6 +67,11 @@ pub async fn stored_automaton(app: &AppState, id: &str) -> Result<Automaton, Api
 /// The values of the grids `keys` of automaton `id`, in order, verified against their checksums
 /// (decoding runs off the async runtime). A grid a succeeded synthesis lacks is `CorruptGrid`.
 pub async fn stored_grids(store: &Store, id: &str, keys: &[GridKey]) -> Result<Vec<Vec<f32>>, StoreError> {
+    Ok(checked_grids(store, id, keys).await?.into_iter().map(|(_, v)| v).collect())
+}
+
+/// As `stored_grids`, each with the checksum it was verified against.
+async fn checked_grids(store: &Store, id: &str, keys: &[GridKey]) -> Result<Vec<(String, Vec<f32>)>, StoreError> {
     let mut encoded = Vec::with_capacity(keys.len());
     for key in keys {
         let g = store.grid(id, key).await?.ok_or_else(|| StoreError::CorruptGrid {
@@ -71,11 +82,92 @@ pub async fn stored_grids(store: &Store, id: &str, keys: &[GridKey]) -> Result<V
         encoded.push(g);
     }
     let owned = id.to_string();
-    tokio::task::spawn_blocking(move || -> Result<Vec<Vec<f32>>, StoreError> {
-        encoded.iter().map(|g| g.decode(&owned).map(|v| v.values)).collect()
+    tokio::task::spawn_blocking(move || -> Result<Vec<(String, Vec<f32>)>, StoreError> {
+        encoded.iter().map(|g| g.decode(&owned).map(|v| (g.meta.checksum.clone(), v.values))).collect()
     })
     .await
     .unwrap_or_else(|e| Err(StoreError::CorruptRecord { what: "grid decoding".into(), reason: e.to_string() }))
+}
+
+/// Decoded grids for figures, least recently used out beyond a byte budget. An entry is keyed by
+/// automaton, grid name and checksum: a grid recomputed under the same id never matches an old
+/// entry.
+pub struct GridCache {
+    budget: usize,
+    clock: AtomicU64,
+    entries: Mutex<HashMap<(String, String, String), (Arc<Vec<f32>>, u64)>>,
+}
+
+impl GridCache {
+    pub fn new(budget_bytes: usize) -> GridCache {
+        GridCache { budget: budget_bytes, clock: AtomicU64::new(0), entries: Mutex::new(HashMap::new()) }
+    }
+
+    fn key(id: &str, grid: &GridKey, checksum: &str) -> (String, String, String) {
+        (id.to_string(), grid.file_stem(), checksum.to_string())
+    }
+
+    /// The cached values of a grid with this checksum.
+    pub fn get(&self, id: &str, grid: &GridKey, checksum: &str) -> Option<Arc<Vec<f32>>> {
+        let mut entries = self.entries.lock().unwrap_or_else(|e| e.into_inner());
+        let stamp = self.clock.fetch_add(1, Ordering::Relaxed);
+        entries.get_mut(&Self::key(id, grid, checksum)).map(|e| {
+            e.1 = stamp;
+            e.0.clone()
+        })
+    }
+
+    /// Keeps a grid, dropping the least recently used ones to stay within the budget (a grid
+    /// larger than the whole budget is not kept).
+    pub fn insert(&self, id: &str, grid: &GridKey, checksum: &str, values: Arc<Vec<f32>>) {
+        let bytes = |v: &Vec<f32>| v.len() * 4;
+        if bytes(&values) > self.budget {
+            return;
+        }
+        let mut entries = self.entries.lock().unwrap_or_else(|e| e.into_inner());
+        let mut used: usize = entries.values().map(|e| bytes(&e.0)).sum();
+        while used + bytes(&values) > self.budget {
+            let Some(oldest) = entries.iter().min_by_key(|(_, e)| e.1).map(|(k, _)| k.clone()) else { break };
+            if let Some(e) = entries.remove(&oldest) {
+                used -= bytes(&e.0);
+            }
+        }
+        let stamp = self.clock.fetch_add(1, Ordering::Relaxed);
+        entries.insert(Self::key(id, grid, checksum), (values, stamp));
+    }
+
+    /// Grids held and their bytes.
+    pub fn usage(&self) -> (usize, usize) {
+        let entries = self.entries.lock().unwrap_or_else(|e| e.into_inner());
+        (entries.len(), entries.values().map(|e| e.0.len() * 4).sum())
+    }
+}
+
+/// The grids `keys` of automaton `id`, from the figure cache where it holds their current
+/// checksum, else from the store (and then cached).
+pub async fn cached_grids(app: &AppState, id: &str, keys: &[GridKey]) -> Result<Vec<Arc<Vec<f32>>>, ApiError> {
+    let metas = app.store.grid_list(id).await?;
+    let checksum = |key: &GridKey| metas.iter().find(|m| m.key == *key).map(|m| m.checksum.clone());
+    let mut out: Vec<Option<Arc<Vec<f32>>>> = Vec::with_capacity(keys.len());
+    let mut missing = Vec::new();
+    for key in keys {
+        let hit = checksum(key).and_then(|c| app.plot_grids.get(id, key, &c));
+        if hit.is_none() {
+            missing.push(key.clone());
+        }
+        out.push(hit);
+    }
+    if !missing.is_empty() {
+        let loaded = checked_grids(&app.store, id, &missing).await?;
+        for (key, (sum, values)) in missing.iter().zip(loaded) {
+            let values = Arc::new(values);
+            app.plot_grids.insert(id, key, &sum, values.clone());
+            if let Some(k) = keys.iter().position(|k| k == key) {
+                out[k] = Some(values);
+            }
+        }
+    }
+    Ok(out.into_iter().map(|v| v.unwrap_or_default()).collect())
 }
 
 fn svg_response(svg: String) -> Response {
@@ -94,9 +186,9 @@ pub async fn plot_svg(
     let q = FigureQuery::from_pairs(&query_pairs(query)?, figures::PLOT_PARAMS).map_err(figure_error)?;
     let aut = stored_automaton(&app, &id).await?;
     let plan = figures::resolve_plot(&aut, &q).map_err(figure_error)?;
-    let values = stored_grids(&app.store, &id, &plan.grids).await?;
+    let values = cached_grids(&app, &id, &plan.grids).await?;
     let svg = tokio::task::spawn_blocking(move || {
-        let refs: Vec<&[f32]> = values.iter().map(Vec::as_slice).collect();
+        let refs: Vec<&[f32]> = values.iter().map(|v| v.as_slice()).collect();
         figures::slice_figure(&aut, &plan, &refs)
     })
     .await
@@ -128,13 +220,38 @@ pub async fn simulate(
     let aut = filter.automaton();
     let visited = figures::visited_modes(aut, &resp);
     let keys: Vec<GridKey> = visited.iter().map(|&q| GridKey::mode(&aut.modes[q].name, "safe")).collect();
-    let values = stored_grids(&app.store, &id, &keys).await?;
+    let values = cached_grids(&app, &id, &keys).await?;
     let svg = tokio::task::spawn_blocking(move || {
-        let safe: Vec<(usize, &[f32])> = visited.iter().copied().zip(values.iter().map(Vec::as_slice)).collect();
+        let safe: Vec<(usize, &[f32])> = visited.iter().copied().zip(values.iter().map(|v| v.as_slice())).collect();
         figures::simulation_figure(filter.automaton(), &plan, &resp, &safe)
     })
     .await
     .map_err(|e| ApiError::Internal(format!("drawing a simulation panicked: {e}")))?
     .map_err(figure_error)?;
     Ok(svg_response(svg))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_grid_cache_keys_on_the_checksum_and_evicts_the_least_recently_used() {
+        let cache = GridCache::new(3 * 400);
+        let (a, b, c) = (GridKey::mode("dry", "safe"), GridKey::mode("ice", "safe"), GridKey::mode("dry", "local"));
+        cache.insert("id", &a, "s1", Arc::new(vec![1.0; 100]));
+        cache.insert("id", &b, "s2", Arc::new(vec![2.0; 100]));
+        cache.insert("id", &c, "s3", Arc::new(vec![3.0; 100]));
+        assert_eq!(cache.usage(), (3, 1200));
+        assert!(cache.get("id", &a, "other").is_none(), "a new checksum never meets an old entry");
+        assert!(cache.get("other", &a, "s1").is_none());
+        assert_eq!(cache.get("id", &a, "s1").unwrap()[0], 1.0);
+        // b is now the least recently used.
+        cache.insert("id", &GridKey::mode("wet", "safe"), "s4", Arc::new(vec![4.0; 100]));
+        assert_eq!(cache.usage(), (3, 1200));
+        assert!(cache.get("id", &b, "s2").is_none());
+        assert!(cache.get("id", &a, "s1").is_some() && cache.get("id", &c, "s3").is_some());
+        cache.insert("id", &b, "s5", Arc::new(vec![0.0; 1000]));
+        assert!(cache.get("id", &b, "s5").is_none(), "a grid larger than the budget is not kept");
+    }
 }
