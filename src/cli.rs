@@ -77,6 +77,9 @@ pub enum Command {
     },
     /// Load-test a running server's /filter and /filter/batch (idle, then during a synthesis job).
     BenchLoad(crate::loadgen::LoadArgs),
+    /// Soak a server (a child `hycbf serve`, or --url): /filter load with synthesis jobs beside it,
+    /// per-minute latencies, resident memory, and a verdict (exit 1 when a check fails).
+    Soak(crate::soak::SoakArgs),
 }
 
 #[derive(Debug, Args)]
@@ -218,6 +221,7 @@ async fn dispatch(cli: Cli) -> Result<(), CliError> {
         Command::Simulate { id, request } => simulate(&db, &id, &request).await,
         Command::Demo { out } => demo(&db, &out).await,
         Command::BenchLoad(args) => crate::loadgen::run(args).await.map_err(CliError::Failed),
+        Command::Soak(args) => crate::soak::run(args).await.map_err(CliError::Failed),
     }
 }
 

@@ -41,6 +41,7 @@ pub mod plot;
 pub mod service;
 pub mod sets;
 pub mod simulate;
+pub mod soak;
 pub mod spec;
 pub mod store;
 pub mod synthesis;

@@ -53,20 +53,20 @@ pub struct LoadArgs {
 }
 
 /// A keep-alive HTTP/1.1 connection.
-struct Conn {
+pub(crate) struct Conn {
     stream: TcpStream,
     buf: Vec<u8>,
 }
 
 impl Conn {
-    async fn open(addr: SocketAddr) -> Result<Conn, String> {
+    pub(crate) async fn open(addr: SocketAddr) -> Result<Conn, String> {
         let stream = TcpStream::connect(addr).await.map_err(|e| format!("cannot connect to {addr}: {e}"))?;
         let _ = stream.set_nodelay(true);
         Ok(Conn { stream, buf: Vec::with_capacity(64 << 10) })
     }
 
     /// Sends a pre-built request and reads the response: (status, body).
-    async fn send(&mut self, request: &[u8]) -> Result<(u16, Vec<u8>), String> {
+    pub(crate) async fn send(&mut self, request: &[u8]) -> Result<(u16, Vec<u8>), String> {
         self.stream.write_all(request).await.map_err(|e| format!("write: {e}"))?;
         self.buf.clear();
         let header_end = loop {
@@ -145,7 +145,7 @@ pub struct Latencies {
 }
 
 impl Latencies {
-    fn of(mut us: Vec<u32>, errors: usize, seconds: f64) -> Latencies {
+    pub(crate) fn of(mut us: Vec<u32>, errors: usize, seconds: f64) -> Latencies {
         us.sort_unstable();
         let q = |f: f64| -> f64 {
             if us.is_empty() {
@@ -183,7 +183,7 @@ impl Rng {
     }
 }
 
-fn queries(aut: &Automaton, mode: &str, count: usize, seed: u64) -> Vec<Value> {
+pub(crate) fn queries(aut: &Automaton, mode: &str, count: usize, seed: u64) -> Vec<Value> {
     let q = aut.mode_index(mode).unwrap_or(0);
     let m = &aut.modes[q];
     let mut rng = Rng(seed.max(1));
@@ -284,7 +284,7 @@ async fn wait_job(addr: SocketAddr, job_id: &str, until: &[&str], timeout: Durat
     }
 }
 
-fn loadavg() -> String {
+pub(crate) fn loadavg() -> String {
     std::fs::read_to_string("/proc/loadavg")
         .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
         .unwrap_or_default()

@@ -10,6 +10,7 @@ pub mod errors;
 pub mod filter_cache;
 pub mod metrics;
 pub mod openapi;
+pub mod process;
 pub mod routes;
 pub mod views;
 
@@ -279,6 +280,19 @@ pub async fn render_metrics(app: &AppState) -> Result<String, StoreError> {
         "Seconds since the server started.",
         &[(String::new(), app.started.elapsed().as_secs_f64())],
     );
+    // The standard process gauges (Linux); left out where /proc cannot be read.
+    if let Some(rss) = process::resident_memory_bytes() {
+        family(
+            &mut out,
+            "process_resident_memory_bytes",
+            "gauge",
+            "Resident memory size in bytes.",
+            &[(String::new(), rss as f64)],
+        );
+    }
+    if let Some(fds) = process::open_fds() {
+        family(&mut out, "process_open_fds", "gauge", "Number of open file descriptors.", &[(String::new(), fds as f64)]);
+    }
     Ok(out)
 }
 
