@@ -62,8 +62,9 @@ pub struct SoakArgs {
     /// Synthesis jobs kept queued or running beside the load (each a distinct spec).
     #[arg(long, default_value_t = 2)]
     pub jobs_beside: usize,
-    /// Points per axis of the jobs beside the load, as a multiple of the spec's.
-    #[arg(long, default_value_t = 2.0)]
+    /// Points per axis of the jobs beside the load, as a multiple of the spec's (1: the spec's
+    /// own grid, many short jobs; 2: eight times the points, a few long ones).
+    #[arg(long, default_value_t = 1.0)]
     pub job_scale: f64,
     /// Keep finished jobs' automata in the store instead of deleting them.
     #[arg(long)]
@@ -887,6 +888,7 @@ pub async fn run(args: SoakArgs) -> Result<(), String> {
         if args.keep_jobs { "finished ones kept" } else { "finished ones deleted" },
         args.sample_seconds
     );
+    println!("   (the table prints when the soak ends, in about {:.0} s)", args.seconds);
     let soak = load_phase(addr, requests.clone(), args.connections, args.seconds, args.window_seconds).await?;
     let end_sample = sample(&target, t0).await;
     stop_sampling.store(true, Ordering::Relaxed);
