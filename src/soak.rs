@@ -1032,6 +1032,9 @@ mod tests {
         }
     }
 
+    /// An edit that injects one failure.
+    type Edit = Box<dyn Fn(&mut VerdictInput)>;
+
     fn failed(v: &VerdictInput) -> Vec<&'static str> {
         verdict(v).into_iter().filter(|c| !c.passed).map(|c| c.name).collect()
     }
@@ -1039,7 +1042,7 @@ mod tests {
     #[test]
     fn verdict_flags_each_injected_failure_and_only_it() {
         assert!(failed(&good()).is_empty(), "{:?}", verdict(&good()));
-        let cases: Vec<(Box<dyn Fn(&mut VerdictInput)>, &str)> = vec![
+        let cases: Vec<(Edit, &str)> = vec![
             (Box::new(|v| v.filter_errors = 1), "errors"),
             (Box::new(|v| v.control_errors = 3), "errors"),
             (Box::new(|v| v.failed_jobs = 1), "errors"),
