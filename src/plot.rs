@@ -162,7 +162,7 @@ pub fn draw_legend(area: &Area, heading: Option<&str>, entries: &[LegendEntry]) 
     let (w, _) = area.dim_in_pixel();
     let h = legend_height(heading, entries) as i32;
     let box_w = (legend_width(heading, entries) as i32 - 8).min(w as i32 - 4).max(20);
-    area.draw(&Rectangle::new([(4, 4), (4 + box_w, 4 + h - 8)], RGBColor(150, 150, 150).stroke_width(1)))
+    area.draw(&Rectangle::new([(4, 4), (4 + box_w, h - 6)], RGBColor(150, 150, 150).stroke_width(1)))
         .map_err(draw_err)?;
     let mut y = 12i32;
     if let Some(head) = heading {
