@@ -110,6 +110,20 @@ pub struct ServeArgs {
     /// and is queued again.
     #[arg(long, env = "HYCBF_JOB_STALE_SECS", default_value_t = 5)]
     pub job_stale_secs: u64,
+    /// An API key, `ro:KEY` (read-only) or `rw:KEY` (read-write); repeatable, or comma-separated in
+    /// the environment variable. With any key configured every route but /healthz and the
+    /// dashboard's shell needs `Authorization: Bearer KEY`.
+    #[arg(
+        long = "api-key",
+        value_name = "ro:KEY|rw:KEY",
+        env = "HYCBF_API_KEYS",
+        value_delimiter = ',',
+        hide_env_values = true
+    )]
+    pub api_keys: Vec<String>,
+    /// A file of API keys, one `ro:KEY` or `rw:KEY` per line (`#` starts a comment).
+    #[arg(long, env = "HYCBF_API_KEYS_FILE")]
+    pub api_keys_file: Option<PathBuf>,
 }
 
 /// A command's failure and its exit code.
@@ -265,6 +279,9 @@ async fn serve(db: &Path, args: ServeArgs) -> Result<(), CliError> {
     config.filter_cache_bytes = args.filter_cache_mb.saturating_mul(1 << 20);
     config.max_body_bytes = args.max_body_bytes;
     config.max_batch = args.max_batch;
+    config.api_keys =
+        service::auth::ApiKeys::load(&args.api_keys, "--api-key / HYCBF_API_KEYS", args.api_keys_file.as_deref())
+            .map_err(|e| CliError::Failed(format!("invalid API keys: {e}")))?;
     let listener = tokio::net::TcpListener::bind(args.addr)
         .await
         .map_err(|e| CliError::Failed(format!("cannot listen on {}: {e}", args.addr)))?;

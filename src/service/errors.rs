@@ -35,6 +35,12 @@ pub enum ApiError {
     UnsupportedMediaType { found: Option<String> },
     /// 400 with a code and message: a query string or body that cannot be read.
     BadRequest { code: &'static str, message: String, path: Option<String> },
+    /// 401: no API key, a malformed Authorization header or an unknown key (`service::auth`).
+    Unauthorized(String),
+    /// 403: a read-only key on a write route.
+    Forbidden(String),
+    /// 429: the job queue holds `limit` jobs; retry after `retry_after` seconds.
+    TooManyJobs { limit: usize, retry_after: u64 },
     /// 503 while the server shuts down.
     ShuttingDown,
     /// A store error: a corrupt grid is reported, anything else is logged and hidden.
@@ -133,6 +139,18 @@ impl ApiError {
                 None,
             ),
             E::BadRequest { code, message, path } => (StatusCode::BAD_REQUEST, code.into(), message, path, None),
+            E::Unauthorized(m) => (StatusCode::UNAUTHORIZED, "unauthorized".into(), m, None, None),
+            E::Forbidden(m) => (StatusCode::FORBIDDEN, "forbidden".into(), m, None, None),
+            E::TooManyJobs { limit, retry_after } => (
+                StatusCode::TOO_MANY_REQUESTS,
+                "too_many_jobs".into(),
+                format!(
+                    "the job queue is full ({limit} jobs wait for a worker, this server's limit, --max-queued-jobs); \
+                     the spec was not stored: POST it again in {retry_after} s"
+                ),
+                None,
+                None,
+            ),
             E::ShuttingDown => (
                 StatusCode::SERVICE_UNAVAILABLE,
                 "shutting_down".into(),
@@ -173,11 +191,19 @@ impl ApiError {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
+        let extra = match &self {
+            ApiError::Unauthorized(_) => Some((header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"))),
+            ApiError::TooManyJobs { retry_after, .. } => Some((header::RETRY_AFTER, HeaderValue::from(*retry_after))),
+            _ => None,
+        };
         let (status, code, message, path, kind) = self.parts();
         let body = ErrorBody { error: ErrorDetail { code: &code, message, path, kind } };
         let bytes = serde_json::to_vec(&body).unwrap_or_else(|_| b"{\"error\":{\"code\":\"internal\"}}".to_vec());
         let mut resp = (status, bytes).into_response();
         resp.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
+        if let Some((name, value)) = extra {
+            resp.headers_mut().insert(name, value);
+        }
         resp
     }
 }

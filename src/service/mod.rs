@@ -6,6 +6,7 @@
 //! and on shutdown stop claiming, put running jobs back in the queue, drain connections).
 //! It must not compute: numerical work belongs to the core, run through `jobs` and `wire`.
 
+pub mod auth;
 pub mod errors;
 pub mod filter_cache;
 pub mod metrics;
@@ -75,6 +76,8 @@ pub struct ServiceConfig {
     pub spec_limits: SpecLimits,
     /// How long a shutdown waits for connections to drain and workers to put their jobs back.
     pub shutdown_grace: Duration,
+    /// API keys; empty means every route is open (`service::auth`).
+    pub api_keys: auth::ApiKeys,
 }
 
 impl ServiceConfig {
@@ -88,6 +91,7 @@ impl ServiceConfig {
             inline_batch_bytes: 16 << 10,
             spec_limits: SpecLimits::default(),
             shutdown_grace: Duration::from_secs(10),
+            api_keys: auth::ApiKeys::default(),
         }
     }
 }
@@ -150,6 +154,7 @@ pub fn router(app: AppState) -> Router {
         .fallback(r::no_route)
         .method_not_allowed_fallback(r::method_not_allowed)
         .layer(DefaultBodyLimit::max(limit))
+        .layer(axum::middleware::from_fn_with_state(app.clone(), auth::require_key))
         .layer(axum::middleware::from_fn_with_state(app.clone(), track))
         .layer(tower_http::trace::TraceLayer::new_for_http().make_span_with(|req: &Request| {
             // Field values are evaluated only when the span is enabled (debug level).
@@ -307,6 +312,17 @@ pub async fn run(
         started: Instant::now(),
     }));
     let addr: Option<SocketAddr> = listener.local_addr().ok();
+    // Logged before `hycbf serving`, so a reader of the log has seen it once that line is out.
+    let (ro_keys, rw_keys) = config.api_keys.counts();
+    if config.api_keys.enabled() {
+        tracing::info!(read_only = ro_keys, read_write = rw_keys, "access control on: routes need an API key");
+    } else if addr.is_some_and(|a| !a.ip().is_loopback()) {
+        tracing::warn!(
+            addr = ?addr,
+            "listening beyond loopback without API keys: anyone who can reach this address can submit, cancel \
+             and delete automata; configure --api-key or --api-keys-file"
+        );
+    }
     tracing::info!(
         addr = ?addr,
         db = %config.db.display(),
