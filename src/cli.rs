@@ -124,6 +124,25 @@ pub struct ServeArgs {
     /// A file of API keys, one `ro:KEY` or `rw:KEY` per line (`#` starts a comment).
     #[arg(long, env = "HYCBF_API_KEYS_FILE")]
     pub api_keys_file: Option<PathBuf>,
+    /// Longest expression in a spec, in characters (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_EXPR_LEN", default_value_t = 4096)]
+    pub max_expr_len: usize,
+    /// Deepest nesting of parentheses, calls and pending operators in an expression (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_EXPR_DEPTH", default_value_t = 100)]
+    pub max_expr_depth: usize,
+    /// Most points in a spec's grid (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_GRID_POINTS", default_value_t = 20_000_000)]
+    pub max_grid_points: u64,
+    /// Most points over all the grids one synthesis stores (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_TOTAL_POINTS", default_value_t = 400_000_000)]
+    pub max_total_points: u64,
+    /// Most jobs waiting for a worker; POST /v1/automata answers 429 beyond and stores nothing.
+    #[arg(long, env = "HYCBF_MAX_QUEUED_JOBS", default_value_t = 100,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    pub max_queued_jobs: usize,
+    /// Longest a synthesis job may run, in seconds, before it fails with `time_limit` (0: no limit).
+    #[arg(long, env = "HYCBF_MAX_JOB_SECS", default_value_t = 3600)]
+    pub max_job_secs: u64,
 }
 
 /// A command's failure and its exit code.
@@ -275,10 +294,16 @@ async fn serve(db: &Path, args: ServeArgs) -> Result<(), CliError> {
     }
     jobs.solver_priority = args.solver_priority;
     jobs.stale_after = Duration::from_secs(args.job_stale_secs.max(1));
+    jobs.max_job_time = (args.max_job_secs > 0).then(|| Duration::from_secs(args.max_job_secs));
     config.jobs = jobs;
     config.filter_cache_bytes = args.filter_cache_mb.saturating_mul(1 << 20);
     config.max_body_bytes = args.max_body_bytes;
     config.max_batch = args.max_batch;
+    config.max_queued_jobs = args.max_queued_jobs;
+    config.spec_limits.expr.max_len = args.max_expr_len;
+    config.spec_limits.expr.max_depth = args.max_expr_depth;
+    config.spec_limits.max_grid_points = args.max_grid_points;
+    config.spec_limits.max_total_points = args.max_total_points;
     config.api_keys =
         service::auth::ApiKeys::load(&args.api_keys, "--api-key / HYCBF_API_KEYS", args.api_keys_file.as_deref())
             .map_err(|e| CliError::Failed(format!("invalid API keys: {e}")))?;

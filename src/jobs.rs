@@ -17,7 +17,7 @@ use std::time::Duration;
 use tokio::sync::{watch, Notify};
 use tokio::task::JoinHandle;
 
-use crate::spec::Automaton;
+use crate::spec::{Automaton, SpecLimits};
 use crate::store::{encode_synthesis, ClaimedJob, EncodedSynthesis, Store, StoreError};
 use crate::synthesis::{synthesize, Synthesis, SynthesisError, SynthesisProgress};
 
@@ -43,6 +43,8 @@ pub enum CancelReason {
     Shutdown = 2,
     /// The automaton was deleted, or another worker owns the job now: nothing is written.
     Gone = 3,
+    /// The job ran longer than the server's `--max-job-secs`: the job ends `failed` (`time_limit`).
+    TimeLimit = 4,
 }
 
 /// A cancellation flag the solver polls, with the reason of the first request.
@@ -50,11 +52,18 @@ pub enum CancelReason {
 pub struct CancelToken {
     flag: AtomicBool,
     reason: AtomicU8,
+    /// How long the job may run; `execute` cancels it with `TimeLimit` once it has.
+    time_limit: Option<Duration>,
 }
 
 impl CancelToken {
     pub fn new() -> Arc<CancelToken> {
         Arc::new(CancelToken::default())
+    }
+
+    /// A token that `execute` cancels (`TimeLimit`) once the job has run for `limit`.
+    pub fn with_time_limit(limit: Option<Duration>) -> Arc<CancelToken> {
+        Arc::new(CancelToken { time_limit: limit, ..CancelToken::default() })
     }
 
     /// Asks the job to stop; the first reason given sticks.
@@ -72,6 +81,7 @@ impl CancelToken {
             1 => Some(CancelReason::User),
             2 => Some(CancelReason::Shutdown),
             3 => Some(CancelReason::Gone),
+            4 => Some(CancelReason::TimeLimit),
             _ => None,
         }
     }
@@ -119,6 +129,9 @@ pub struct JobConfig {
     pub poll: Duration,
     /// A job interrupted this many times is failed instead of re-queued.
     pub max_attempts: i64,
+    /// A job running longer than this (from its claim, per attempt) fails with `time_limit`;
+    /// `None`: no limit.
+    pub max_job_time: Option<Duration>,
 }
 
 impl std::fmt::Debug for JobConfig {
@@ -131,9 +144,13 @@ impl std::fmt::Debug for JobConfig {
             .field("stale_after", &self.stale_after)
             .field("poll", &self.poll)
             .field("max_attempts", &self.max_attempts)
+            .field("max_job_time", &self.max_job_time)
             .finish()
     }
 }
+
+/// The default of `JobConfig::max_job_time` (`--max-job-secs`).
+pub const DEFAULT_MAX_JOB_TIME: Duration = Duration::from_secs(3600);
 
 /// The number of cores, as the operating system reports it.
 pub fn available_cores() -> usize {
@@ -152,6 +169,7 @@ impl Default for JobConfig {
             stale_after: Duration::from_secs(5),
             poll: Duration::from_secs(1),
             max_attempts: 5,
+            max_job_time: Some(DEFAULT_MAX_JOB_TIME),
         }
     }
 }
@@ -346,7 +364,7 @@ async fn worker_loop(shared: Arc<PoolShared>, worker: usize) {
         }
         match shared.store.claim_next().await {
             Ok(Some(job)) => {
-                let token = CancelToken::new();
+                let token = CancelToken::with_time_limit(shared.config.max_job_time);
                 shared.running.lock().unwrap_or_else(|e| e.into_inner()).insert(job.id.clone(), token.clone());
                 if *stopping.borrow() {
                     token.cancel(CancelReason::Shutdown);
@@ -448,7 +466,9 @@ pub async fn execute(
     let Some(record) = store.automaton(&job.automaton_id).await? else {
         return Ok(JobOutcome::Gone);
     };
-    let aut = match Automaton::from_json(record.spec.as_bytes()) {
+    // The stored spec was admitted under the limits of the server that took it; a job runs it
+    // whatever this process's limits are.
+    let aut = match Automaton::from_json_with(record.spec.as_bytes(), &SpecLimits::unbounded()) {
         Ok(a) => a,
         Err(e) => {
             let msg = format!("the stored spec does not validate any more: {e}");
@@ -490,9 +510,16 @@ pub async fn execute(
     let mut tick = tokio::time::interval(heartbeat);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     tick.tick().await;
+    let deadline = tokio::time::sleep(cancel.time_limit.unwrap_or(Duration::MAX));
+    tokio::pin!(deadline);
+    let mut timed_out = false;
     let result = loop {
         tokio::select! {
             r = &mut rx => break r,
+            _ = &mut deadline, if cancel.time_limit.is_some() && !timed_out => {
+                timed_out = true;
+                cancel.cancel(CancelReason::TimeLimit);
+            }
             _ = tick.tick() => {
                 let p = latest.lock().unwrap_or_else(|e| e.into_inner()).take();
                 match store.record_progress(job, p.as_ref()).await {
@@ -522,6 +549,14 @@ pub async fn execute(
                 }
             }
             Some(CancelReason::Gone) => JobOutcome::Gone,
+            Some(CancelReason::TimeLimit) => {
+                let msg = time_limit_message(cancel.time_limit.unwrap_or_default());
+                if store.finish_failed(job, &msg).await? {
+                    JobOutcome::Failed(msg)
+                } else {
+                    JobOutcome::Gone
+                }
+            }
             Some(CancelReason::User) | None => {
                 if store.finish_cancelled(job).await? {
                     JobOutcome::Cancelled
@@ -556,6 +591,15 @@ pub async fn execute(
         }
     };
     Ok(outcome)
+}
+
+/// The error of a job stopped by the time limit; starts with its code, `time_limit`.
+pub fn time_limit_message(limit: Duration) -> String {
+    format!(
+        "time_limit: the synthesis ran longer than this server's limit of {} s per job and was stopped; \
+         coarsen the grid or shorten the horizon, or raise the limit (hycbf serve --max-job-secs, HYCBF_MAX_JOB_SECS)",
+        limit.as_secs_f64()
+    )
 }
 
 fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {

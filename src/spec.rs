@@ -263,6 +263,21 @@ pub struct SpecLimits {
     pub max_set_depth: usize,
 }
 
+impl SpecLimits {
+    /// No bound but the grid's own (`grid::MAX_AXES` axes, sizes that fit in memory arithmetic): for
+    /// specs admitted already, such as a stored spec a job runs.
+    pub fn unbounded() -> SpecLimits {
+        SpecLimits {
+            max_grid_points: u64::MAX,
+            max_total_points: u64::MAX,
+            expr: ExprLimits { max_len: usize::MAX, max_depth: usize::MAX },
+            max_modes: usize::MAX,
+            max_transitions: usize::MAX,
+            max_set_depth: usize::MAX,
+        }
+    }
+}
+
 impl Default for SpecLimits {
     fn default() -> Self {
         SpecLimits {

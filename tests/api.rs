@@ -91,6 +91,7 @@ fn test_config(db: &Path, synth: &TestSynth) -> ServiceConfig {
         stale_after: Duration::from_secs(2),
         poll: Duration::from_millis(100),
         max_attempts: 5,
+        max_job_time: None,
     };
     c.shutdown_grace = Duration::from_secs(5);
     c

@@ -78,6 +78,8 @@ pub struct ServiceConfig {
     pub shutdown_grace: Duration,
     /// API keys; empty means every route is open (`service::auth`).
     pub api_keys: auth::ApiKeys,
+    /// Most jobs waiting in the queue: `POST /v1/automata` answers 429 `too_many_jobs` beyond.
+    pub max_queued_jobs: usize,
 }
 
 impl ServiceConfig {
@@ -92,6 +94,7 @@ impl ServiceConfig {
             spec_limits: SpecLimits::default(),
             shutdown_grace: Duration::from_secs(10),
             api_keys: auth::ApiKeys::default(),
+            max_queued_jobs: 100,
         }
     }
 }
@@ -114,6 +117,8 @@ pub struct AppInner {
     pub config: ServiceConfig,
     stopping: AtomicBool,
     pub started: Instant,
+    /// Held from the queue-limit check to the store's write of a submission.
+    pub admission: tokio::sync::Mutex<()>,
 }
 
 #[derive(Clone)]
@@ -310,6 +315,7 @@ pub async fn run(
         config: config.clone(),
         stopping: AtomicBool::new(false),
         started: Instant::now(),
+        admission: tokio::sync::Mutex::new(()),
     }));
     let addr: Option<SocketAddr> = listener.local_addr().ok();
     // Logged before `hycbf serving`, so a reader of the log has seen it once that line is out.

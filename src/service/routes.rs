@@ -91,18 +91,23 @@ pub async fn post_automaton(State(app): State<AppState>, body: JsonBody) -> Resu
     // Validation compiles every expression and may build a large lattice: keep it off the runtime
     // for large bodies.
     let limits = app.config.spec_limits;
-    let validate = move || -> Result<SpecDoc, ApiError> {
+    let validate = move || -> Result<(String, SpecDoc), ApiError> {
         let doc = SpecDoc::from_json(&bytes).map_err(|e| match syntax_error(&bytes) {
             Some(w) => ApiError::Wire(w),
             None => ApiError::InvalidSpec(e),
         })?;
         let aut = Automaton::validate(doc, &limits).map_err(ApiError::InvalidSpec)?;
-        Ok(aut.doc)
+        Ok((aut.id(), aut.doc))
     };
-    let doc = tokio::task::spawn_blocking(validate)
+    let (id, doc) = tokio::task::spawn_blocking(validate)
         .await
         .map_err(|e| ApiError::Internal(format!("validation panicked: {e}")))??;
+    // The queue limit is checked and the spec stored under one lock, so that concurrent POSTs
+    // cannot overshoot it; a refused spec is not stored, so nothing acknowledged is ever dropped.
+    let admission = app.admission.lock().await;
+    admit(&app, &id).await?;
     let submission = app.store.submit(&doc).await?;
+    drop(admission);
     let job = submission.job();
     let (status, existing) = match &submission {
         Submission::Created(_) => (StatusCode::ACCEPTED, false),
@@ -119,6 +124,28 @@ pub async fn post_automaton(State(app): State<AppState>, body: JsonBody) -> Resu
         resp.headers_mut().insert(header::LOCATION, loc);
     }
     Ok(resp)
+}
+
+/// `Retry-After` of a 429 `too_many_jobs`, in seconds: a hint, since how soon a worker frees up
+/// depends on the jobs ahead.
+pub const QUEUE_RETRY_AFTER_SECS: u64 = 5;
+
+/// 429 when the queue holds `max_queued_jobs` jobs and the spec would add one; a spec whose job
+/// is queued, running or succeeded already adds nothing and is always admitted.
+async fn admit(app: &AppState, automaton_id: &str) -> Result<(), ApiError> {
+    let limit = app.config.max_queued_jobs;
+    let counts = app.store.job_counts().await?;
+    let queued = counts.iter().find(|(s, _)| *s == JobStatus::Queued).map(|c| c.1).unwrap_or(0);
+    if (queued.max(0) as u64) < limit as u64 {
+        return Ok(());
+    }
+    if let Some(job) = app.store.job_for_automaton(automaton_id).await? {
+        if matches!(job.status, JobStatus::Queued | JobStatus::Running | JobStatus::Succeeded) {
+            return Ok(());
+        }
+    }
+    tracing::info!(queued, limit, "spec refused: the job queue is full");
+    Err(ApiError::TooManyJobs { limit, retry_after: QUEUE_RETRY_AFTER_SECS })
 }
 
 #[derive(Debug, Deserialize)]
