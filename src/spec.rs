@@ -261,6 +261,8 @@ pub struct SpecLimits {
     pub max_modes: usize,
     pub max_transitions: usize,
     pub max_set_depth: usize,
+    /// Most characters in the automaton's `name` (free text).
+    pub max_name_chars: usize,
 }
 
 impl SpecLimits {
@@ -274,6 +276,7 @@ impl SpecLimits {
             max_modes: usize::MAX,
             max_transitions: usize::MAX,
             max_set_depth: usize::MAX,
+            max_name_chars: usize::MAX,
         }
     }
 }
@@ -287,6 +290,7 @@ impl Default for SpecLimits {
             max_modes: 32,
             max_transitions: 128,
             max_set_depth: 32,
+            max_name_chars: 256,
         }
     }
 }
@@ -388,6 +392,15 @@ impl Automaton {
     /// Validates a parsed spec into an automaton.
     pub fn validate(doc: SpecDoc, limits: &SpecLimits) -> Result<Automaton, SpecError> {
         use SpecErrorKind as K;
+        // The automaton's name is free text (any Unicode), shown in listings: keep it short.
+        let name_chars = doc.name.chars().count();
+        if name_chars > limits.max_name_chars {
+            return Err(SpecError::new(
+                K::InvalidName,
+                "/name",
+                format!("the name has {name_chars} characters; at most {} are allowed", limits.max_name_chars),
+            ));
+        }
         if doc.states.is_empty() {
             return Err(SpecError::new(K::Empty, "/states", "a spec needs at least one state"));
         }

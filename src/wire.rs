@@ -44,6 +44,8 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, WireError> {
         let path = crate::spec::pointer_from_path(e.path());
         let inner = e.into_inner();
         let code = match inner.classify() {
+            // Valid JSON whose number does not fit a 64-bit float: 422, as in a spec.
+            _ if inner.to_string().starts_with("number out of range") => "non_finite",
             serde_json::error::Category::Syntax | serde_json::error::Category::Eof => "malformed_json",
             _ => "invalid_request",
         };

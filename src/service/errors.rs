@@ -189,14 +189,40 @@ impl ApiError {
     }
 }
 
+/// Longest message sent, in bytes: messages quote what the client sent (a name, an id), and an
+/// error must not echo a megabyte back.
+pub const MAX_MESSAGE_BYTES: usize = 1024;
+
+/// `message` with its middle left out if it is longer than `MAX_MESSAGE_BYTES`, keeping its start
+/// (what is wrong) and its end (what to do).
+pub fn clip_message(message: String) -> String {
+    if message.len() <= MAX_MESSAGE_BYTES {
+        return message;
+    }
+    let floor = |mut i: usize| {
+        while !message.is_char_boundary(i) {
+            i -= 1;
+        }
+        i
+    };
+    let head = floor(600);
+    let tail = floor(message.len() - 300);
+    let left_out = message[head..tail].chars().count();
+    format!("{} ... ({left_out} characters left out) ... {}", &message[..head], &message[tail..])
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let extra = match &self {
             ApiError::Unauthorized(_) => Some((header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"))),
             ApiError::TooManyJobs { retry_after, .. } => Some((header::RETRY_AFTER, HeaderValue::from(*retry_after))),
+            // The rest of the body was not read: the connection cannot carry another request, and
+            // a client that is not told so reuses it and fails.
+            ApiError::TooLarge { .. } => Some((header::CONNECTION, HeaderValue::from_static("close"))),
             _ => None,
         };
         let (status, code, message, path, kind) = self.parts();
+        let message = clip_message(message);
         let body = ErrorBody { error: ErrorDetail { code: &code, message, path, kind } };
         let bytes = serde_json::to_vec(&body).unwrap_or_else(|_| b"{\"error\":{\"code\":\"internal\"}}".to_vec());
         let mut resp = (status, bytes).into_response();
@@ -205,5 +231,22 @@ impl IntoResponse for ApiError {
             resp.headers_mut().insert(name, value);
         }
         resp
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_messages_lose_their_middle_at_character_boundaries() {
+        let short = "there is no mode named `snow`".to_string();
+        assert_eq!(clip_message(short.clone()), short);
+        let long = format!("there is no mode named `{}`; modes are dry, ice", "é".repeat(5000));
+        let clipped = clip_message(long);
+        assert!(clipped.len() < MAX_MESSAGE_BYTES + 64, "{}", clipped.len());
+        assert!(clipped.starts_with("there is no mode named `é"), "{clipped}");
+        assert!(clipped.ends_with("; modes are dry, ice"), "{clipped}");
+        assert!(clipped.contains("characters left out"), "{clipped}");
     }
 }

@@ -8,6 +8,7 @@
 
 pub mod auth;
 pub mod errors;
+pub mod extract;
 pub mod filter_cache;
 pub mod metrics;
 pub mod openapi;

@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use axum::body::Bytes;
-use axum::extract::{FromRequest, Path, Query, Request, State};
+use axum::extract::{FromRequest, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
@@ -20,6 +20,7 @@ use crate::synthesis::{GridKey, MODE_GRIDS, TRANSITION_GRIDS};
 use crate::wire::{self, BatchRequest, FilterRequest, SimulateRequest, WireError};
 
 use super::errors::ApiError;
+use super::extract::{Path, Query};
 use super::views;
 use super::AppState;
 
