@@ -255,7 +255,9 @@ impl SafetyFilter {
                 names
                     .iter()
                     .map(|n| {
-                        let to = self.automaton.mode_index(n).ok_or_else(|| FilterError::UnknownMode(n.clone()))?;
+                        // An unknown name in `next` is a transition that does not exist, reported at `/next`.
+                        let unknown = || FilterError::UnknownNext { from: mode.into(), to: n.clone() };
+                        let to = self.automaton.mode_index(n).ok_or_else(unknown)?;
                         if self.modes[q].switch_aware.iter().any(|s| s.to == to) {
                             Ok(to)
                         } else {
