@@ -33,7 +33,7 @@ use tokio::net::TcpListener;
 
 use crate::jobs::{JobConfig, JobPool};
 use crate::spec::SpecLimits;
-use crate::store::{Store, StoreError};
+use crate::store::{Store, StoreError, StoreOptions};
 
 use filter_cache::FilterCache;
 use metrics::Metrics;
@@ -81,6 +81,8 @@ pub struct ServiceConfig {
     pub api_keys: auth::ApiKeys,
     /// Most jobs waiting in the queue: `POST /v1/automata` answers 429 `too_many_jobs` beyond.
     pub max_queued_jobs: usize,
+    /// Busy timeout, write retries and size cap of the store.
+    pub store: StoreOptions,
 }
 
 impl ServiceConfig {
@@ -96,6 +98,7 @@ impl ServiceConfig {
             shutdown_grace: Duration::from_secs(10),
             api_keys: auth::ApiKeys::default(),
             max_queued_jobs: 100,
+            store: StoreOptions::default(),
         }
     }
 }
@@ -300,7 +303,7 @@ pub async fn run(
     listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServiceError> {
-    let store = Store::open(&config.db).await?;
+    let store = Store::open_with(&config.db, config.store.clone()).await?;
     // Jobs left running by a process that died: queued again at once if their heartbeat is stale
     // (the reaper catches the rest once it is).
     let stale_ms = config.jobs.stale_after.as_millis() as i64;
