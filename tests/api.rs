@@ -744,8 +744,10 @@ async fn metrics_count_routes_statuses_latencies_and_jobs() {
     let synth = TestSynth::default();
     let srv = Server::start(&synth, |_| {}).await;
     let (id, _) = srv.synthesised(&small_acc("metrics")).await;
-    let (_, _) = srv.post("/v1/automata", &small_acc("gate-metrics")).await;
+    let (_, first) = srv.post("/v1/automata", &small_acc("gate-metrics")).await;
     let (_, _) = srv.post("/v1/automata", &small_acc("gate-metrics-2")).await;
+    // The one worker holds the first gated job; the second waits in the queue.
+    srv.wait_job(first["job_id"].as_str().unwrap(), &["running"]).await;
     let q = json!({"mode": "dry", "state": [50.0, 25.0, 60.0], "u_nom": [0.0]});
     for _ in 0..3 {
         srv.post(&format!("/v1/automata/{id}/filter"), &q).await;
