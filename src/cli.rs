@@ -295,7 +295,7 @@ async fn demo(db: &Path, out: &Path) -> Result<(), CliError> {
             .ok_or_else(|| format!("{id} was not synthesised"))
     };
     let text = tokio::task::block_in_place(|| crate::demo::run_with(&mut obtain, out)).map_err(CliError::Failed)?;
-    print!("{text}");
+    write_stdout(&text)?;
     Ok(())
 }
 
@@ -451,14 +451,25 @@ pub fn summary(aut: &Automaton) -> String {
 
 fn validate(path: &Path) -> Result<(), CliError> {
     let aut = load_spec(path)?;
-    print!("{}", summary(&aut));
+    write_stdout(&summary(&aut))?;
     Ok(())
 }
 
 fn print_json<T: serde::Serialize>(value: &T) -> Result<(), CliError> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| CliError::Failed(e.to_string()))?;
-    println!("{text}");
-    Ok(())
+    let mut text = serde_json::to_string_pretty(value).map_err(|e| CliError::Failed(e.to_string()))?;
+    text.push('\n');
+    write_stdout(&text)
+}
+
+/// Writes to stdout; a reader that went away (`hycbf synth ... | head`) is not an error.
+fn write_stdout(text: &str) -> Result<(), CliError> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|_| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(CliError::Failed(format!("cannot write to stdout: {e}"))),
+    }
 }
 
 async fn print_automaton(store: &Store, id: &str) -> Result<(), CliError> {

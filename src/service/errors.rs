@@ -169,6 +169,16 @@ impl ApiError {
                 tracing::error!(error = %e, "database full");
                 (StatusCode::INSUFFICIENT_STORAGE, "storage_full".into(), e.to_string(), None, None)
             }
+            E::Store(e @ StoreError::Busy { .. }) => {
+                tracing::warn!(error = %e, "database busy");
+                (
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    "storage_busy".into(),
+                    "the database stayed locked by another writer past every retry; retry shortly".into(),
+                    None,
+                    None,
+                )
+            }
             E::Store(e) => {
                 tracing::error!(error = %e, "store error");
                 (
