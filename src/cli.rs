@@ -169,6 +169,39 @@ pub struct ServeArgs {
     /// and is queued again.
     #[arg(long, env = "HYCBF_JOB_STALE_SECS", default_value_t = 5)]
     pub job_stale_secs: u64,
+    /// An API key, `ro:KEY` (read-only) or `rw:KEY` (read-write); repeatable, or comma-separated in
+    /// the environment variable. With any key configured every route but /healthz and the
+    /// dashboard's shell needs `Authorization: Bearer KEY`.
+    #[arg(
+        long = "api-key",
+        value_name = "ro:KEY|rw:KEY",
+        env = "HYCBF_API_KEYS",
+        value_delimiter = ',',
+        hide_env_values = true
+    )]
+    pub api_keys: Vec<String>,
+    /// A file of API keys, one `ro:KEY` or `rw:KEY` per line (`#` starts a comment).
+    #[arg(long, env = "HYCBF_API_KEYS_FILE")]
+    pub api_keys_file: Option<PathBuf>,
+    /// Longest expression in a spec, in characters (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_EXPR_LEN", default_value_t = 4096)]
+    pub max_expr_len: usize,
+    /// Deepest nesting of parentheses, calls and pending operators in an expression (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_EXPR_DEPTH", default_value_t = 100)]
+    pub max_expr_depth: usize,
+    /// Most points in a spec's grid (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_GRID_POINTS", default_value_t = 20_000_000)]
+    pub max_grid_points: u64,
+    /// Most points over all the grids one synthesis stores (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_TOTAL_POINTS", default_value_t = 400_000_000)]
+    pub max_total_points: u64,
+    /// Most jobs waiting for a worker; POST /v1/automata answers 429 beyond and stores nothing.
+    #[arg(long, env = "HYCBF_MAX_QUEUED_JOBS", default_value_t = 100,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    pub max_queued_jobs: usize,
+    /// Longest a synthesis job may run, in seconds, before it fails with `time_limit` (0: no limit).
+    #[arg(long, env = "HYCBF_MAX_JOB_SECS", default_value_t = 3600)]
+    pub max_job_secs: u64,
     /// A job interrupted (its process stopped while running it) this many times is failed
     /// instead of queued again.
     #[arg(long, env = "HYCBF_JOB_MAX_ATTEMPTS", default_value_t = 5)]
@@ -319,7 +352,7 @@ async fn demo(db: &Path, out: &Path) -> Result<(), CliError> {
             .ok_or_else(|| format!("{id} was not synthesised"))
     };
     let text = tokio::task::block_in_place(|| crate::demo::run_with(&mut obtain, out)).map_err(CliError::Failed)?;
-    print!("{text}");
+    write_stdout(&text)?;
     Ok(())
 }
 
@@ -334,6 +367,7 @@ async fn serve(db: &Path, args: ServeArgs) -> Result<(), CliError> {
     }
     jobs.solver_priority = args.solver_priority;
     jobs.stale_after = Duration::from_secs(args.job_stale_secs.max(1));
+    jobs.max_job_time = (args.max_job_secs > 0).then(|| Duration::from_secs(args.max_job_secs));
     jobs.max_attempts = i64::from(args.job_max_attempts.max(1));
     config.jobs = jobs;
     if let Some(mb) = args.max_db_mb {
@@ -349,6 +383,14 @@ async fn serve(db: &Path, args: ServeArgs) -> Result<(), CliError> {
     config.filter_cache_bytes = args.filter_cache_mb.saturating_mul(1 << 20);
     config.max_body_bytes = args.max_body_bytes;
     config.max_batch = args.max_batch;
+    config.max_queued_jobs = args.max_queued_jobs;
+    config.spec_limits.expr.max_len = args.max_expr_len;
+    config.spec_limits.expr.max_depth = args.max_expr_depth;
+    config.spec_limits.max_grid_points = args.max_grid_points;
+    config.spec_limits.max_total_points = args.max_total_points;
+    config.api_keys =
+        service::auth::ApiKeys::load(&args.api_keys, "--api-key / HYCBF_API_KEYS", args.api_keys_file.as_deref())
+            .map_err(|e| CliError::Failed(format!("invalid API keys: {e}")))?;
     let listener = tokio::net::TcpListener::bind(args.addr)
         .await
         .map_err(|e| CliError::Failed(format!("cannot listen on {}: {e}", args.addr)))?;
@@ -466,14 +508,25 @@ pub fn summary(aut: &Automaton) -> String {
 
 fn validate(path: &Path) -> Result<(), CliError> {
     let aut = load_spec(path)?;
-    print!("{}", summary(&aut));
+    write_stdout(&summary(&aut))?;
     Ok(())
 }
 
 fn print_json<T: serde::Serialize>(value: &T) -> Result<(), CliError> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| CliError::Failed(e.to_string()))?;
-    println!("{text}");
-    Ok(())
+    let mut text = serde_json::to_string_pretty(value).map_err(|e| CliError::Failed(e.to_string()))?;
+    text.push('\n');
+    write_stdout(&text)
+}
+
+/// Writes to stdout; a reader that went away (`hycbf synth ... | head`) is not an error.
+fn write_stdout(text: &str) -> Result<(), CliError> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|_| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(CliError::Failed(format!("cannot write to stdout: {e}"))),
+    }
 }
 
 async fn print_automaton(store: &Store, id: &str) -> Result<(), CliError> {

@@ -35,6 +35,12 @@ pub enum ApiError {
     UnsupportedMediaType { found: Option<String> },
     /// 400 with a code and message: a query string or body that cannot be read.
     BadRequest { code: &'static str, message: String, path: Option<String> },
+    /// 401: no API key, a malformed Authorization header or an unknown key (`service::auth`).
+    Unauthorized(String),
+    /// 403: a read-only key on a write route.
+    Forbidden(String),
+    /// 429: the job queue holds `limit` jobs; retry after `retry_after` seconds.
+    TooManyJobs { limit: usize, retry_after: u64 },
     /// 503 while the server shuts down.
     ShuttingDown,
     /// A store error: a corrupt grid is reported, anything else is logged and hidden.
@@ -133,6 +139,18 @@ impl ApiError {
                 None,
             ),
             E::BadRequest { code, message, path } => (StatusCode::BAD_REQUEST, code.into(), message, path, None),
+            E::Unauthorized(m) => (StatusCode::UNAUTHORIZED, "unauthorized".into(), m, None, None),
+            E::Forbidden(m) => (StatusCode::FORBIDDEN, "forbidden".into(), m, None, None),
+            E::TooManyJobs { limit, retry_after } => (
+                StatusCode::TOO_MANY_REQUESTS,
+                "too_many_jobs".into(),
+                format!(
+                    "the job queue is full ({limit} jobs wait for a worker, this server's limit, --max-queued-jobs); \
+                     the spec was not stored: POST it again in {retry_after} s"
+                ),
+                None,
+                None,
+            ),
             E::ShuttingDown => (
                 StatusCode::SERVICE_UNAVAILABLE,
                 "shutting_down".into(),
@@ -150,6 +168,16 @@ impl ApiError {
             E::Store(e @ StoreError::Full { .. }) => {
                 tracing::error!(error = %e, "database full");
                 (StatusCode::INSUFFICIENT_STORAGE, "storage_full".into(), e.to_string(), None, None)
+            }
+            E::Store(e @ StoreError::Busy { .. }) => {
+                tracing::warn!(error = %e, "database busy");
+                (
+                    StatusCode::SERVICE_UNAVAILABLE,
+                    "storage_busy".into(),
+                    "the database stayed locked by another writer past every retry; retry shortly".into(),
+                    None,
+                    None,
+                )
             }
             E::Store(e) => {
                 tracing::error!(error = %e, "store error");
@@ -175,13 +203,64 @@ impl ApiError {
     }
 }
 
+/// Longest message sent, in bytes: messages quote what the client sent (a name, an id), and an
+/// error must not echo a megabyte back.
+pub const MAX_MESSAGE_BYTES: usize = 1024;
+
+/// `message` with its middle left out if it is longer than `MAX_MESSAGE_BYTES`, keeping its start
+/// (what is wrong) and its end (what to do).
+pub fn clip_message(message: String) -> String {
+    if message.len() <= MAX_MESSAGE_BYTES {
+        return message;
+    }
+    let floor = |mut i: usize| {
+        while !message.is_char_boundary(i) {
+            i -= 1;
+        }
+        i
+    };
+    let head = floor(600);
+    let tail = floor(message.len() - 300);
+    let left_out = message[head..tail].chars().count();
+    format!("{} ... ({left_out} characters left out) ... {}", &message[..head], &message[tail..])
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
+        let extra = match &self {
+            ApiError::Unauthorized(_) => Some((header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"))),
+            ApiError::TooManyJobs { retry_after, .. } => Some((header::RETRY_AFTER, HeaderValue::from(*retry_after))),
+            // The rest of the body was not read: the connection cannot carry another request, and
+            // a client that is not told so reuses it and fails.
+            ApiError::TooLarge { .. } => Some((header::CONNECTION, HeaderValue::from_static("close"))),
+            _ => None,
+        };
         let (status, code, message, path, kind) = self.parts();
+        let message = clip_message(message);
         let body = ErrorBody { error: ErrorDetail { code: &code, message, path, kind } };
         let bytes = serde_json::to_vec(&body).unwrap_or_else(|_| b"{\"error\":{\"code\":\"internal\"}}".to_vec());
         let mut resp = (status, bytes).into_response();
         resp.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
+        if let Some((name, value)) = extra {
+            resp.headers_mut().insert(name, value);
+        }
         resp
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_messages_lose_their_middle_at_character_boundaries() {
+        let short = "there is no mode named `snow`".to_string();
+        assert_eq!(clip_message(short.clone()), short);
+        let long = format!("there is no mode named `{}`; modes are dry, ice", "é".repeat(5000));
+        let clipped = clip_message(long);
+        assert!(clipped.len() < MAX_MESSAGE_BYTES + 64, "{}", clipped.len());
+        assert!(clipped.starts_with("there is no mode named `é"), "{clipped}");
+        assert!(clipped.ends_with("; modes are dry, ice"), "{clipped}");
+        assert!(clipped.contains("characters left out"), "{clipped}");
     }
 }

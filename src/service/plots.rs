@@ -12,8 +12,7 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
-use axum::extract::rejection::QueryRejection;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 
@@ -24,6 +23,7 @@ use crate::synthesis::GridKey;
 use crate::wire::{self, SimulateRequest, WireError};
 
 use super::errors::ApiError;
+use super::extract::{Path, Query};
 use super::routes::{self, parse_body, JsonBody};
 use super::AppState;
 
@@ -33,17 +33,6 @@ pub fn figure_error(e: FigureError) -> ApiError {
         FigureError::Query { param, message } => ApiError::Wire(WireError::new("invalid_query", message, Some(param))),
         FigureError::Draw(m) => ApiError::Internal(m),
     }
-}
-
-/// The query string as pairs; an unreadable one is 422 `invalid_query`.
-fn query_pairs(query: Result<Query<Vec<(String, String)>>, QueryRejection>) -> Result<Vec<(String, String)>, ApiError> {
-    query.map(|Query(pairs)| pairs).map_err(|e| {
-        ApiError::Wire(WireError::new(
-            "invalid_query",
-            format!("the query string cannot be read: {}", e.body_text()),
-            None,
-        ))
-    })
 }
 
 /// The automaton `id` as validated and compiled: from the filter cache when it holds it, else
@@ -180,10 +169,10 @@ fn svg_response(svg: String) -> Response {
 pub async fn plot_svg(
     State(app): State<AppState>,
     Path(id): Path<String>,
-    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
+    Query(pairs): Query<Vec<(String, String)>>,
 ) -> Result<Response, ApiError> {
     routes::require_succeeded(&app, &id).await?;
-    let q = FigureQuery::from_pairs(&query_pairs(query)?, figures::PLOT_PARAMS).map_err(figure_error)?;
+    let q = FigureQuery::from_pairs(&pairs, figures::PLOT_PARAMS).map_err(figure_error)?;
     let aut = stored_automaton(&app, &id).await?;
     let plan = figures::resolve_plot(&aut, &q).map_err(figure_error)?;
     let values = cached_grids(&app, &id, &plan.grids).await?;
@@ -202,10 +191,10 @@ pub async fn plot_svg(
 pub async fn simulate(
     State(app): State<AppState>,
     Path(id): Path<String>,
-    query: Result<Query<Vec<(String, String)>>, QueryRejection>,
+    Query(pairs): Query<Vec<(String, String)>>,
     body: JsonBody,
 ) -> Result<Response, ApiError> {
-    let q = FigureQuery::from_pairs(&query_pairs(query)?, figures::SIMULATE_PARAMS).map_err(figure_error)?;
+    let q = FigureQuery::from_pairs(&pairs, figures::SIMULATE_PARAMS).map_err(figure_error)?;
     if q.format().map_err(figure_error)? == Format::Json {
         q.check_json().map_err(figure_error)?;
         return routes::simulate(State(app), Path(id), body).await;
