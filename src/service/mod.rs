@@ -6,6 +6,7 @@
 //! and on shutdown stop claiming, put running jobs back in the queue, drain connections).
 //! It must not compute: numerical work belongs to the core, run through `jobs` and `wire`.
 
+pub mod dashboard;
 pub mod errors;
 pub mod filter_cache;
 pub mod metrics;
@@ -56,6 +57,8 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/healthz"),
     ("GET", "/metrics"),
     ("GET", "/openapi.json"),
+    ("GET", "/"),
+    ("GET", "/ui/{file}"),
 ];
 
 /// Everything the server is configured with.
@@ -147,6 +150,8 @@ pub fn router(app: AppState) -> Router {
         .route("/healthz", get(r::healthz))
         .route("/metrics", get(r::metrics))
         .route("/openapi.json", get(r::openapi))
+        .route("/", get(dashboard::index))
+        .route("/ui/{file}", get(dashboard::asset))
         .fallback(r::no_route)
         .method_not_allowed_fallback(r::method_not_allowed)
         .layer(DefaultBodyLimit::max(limit))
