@@ -80,7 +80,7 @@ export function renderReport(root, doc) {
         h('h2', {}, 'Modes'),
         h('p', { class: 'muted small' }, 'Share of the grid’s nodes inside each set, and the node count.'),
         h('table', { class: 'table compact', id: 'report-modes' },
-          h('thead', {}, h('tr', {}, h('th', {}, 'mode'), h('th', {}, 'initial C', h('sub', {}, 'q')), h('th', {}, 'local'), h('th', {}, 'safe C*', h('sub', {}, 'q')))),
+          h('thead', {}, h('tr', {}, h('th', {}, 'mode'), h('th', { class: 'num' }, 'initial C', h('sub', {}, 'q')), h('th', { class: 'num' }, 'local'), h('th', { class: 'num' }, 'safe C*', h('sub', {}, 'q')))),
           h('tbody', {}, r.modes.map((m) => h('tr', {}, h('th', {}, m.name), volume(m.initial), volume(m.local), volume(m.safe))))),
         r.modes.some((m) => m.refinement)
           ? h('table', { class: 'table compact' },
@@ -92,14 +92,14 @@ export function renderReport(root, doc) {
       h('h2', {}, 'Transitions'),
       h('table', { class: 'table compact', id: 'report-transitions' },
         h('thead', {}, h('tr', {},
-          h('th', {}, 'transition'), h('th', {}, 'guard'), h('th', {}, 'safe switching'), h('th', {}, 'unsafe switching'),
-          h('th', {}, 'refined C', h('sub', {}, 'q,q′')), h('th', {}, 'back-unsafe'))),
+          h('th', {}, 'transition'), h('th', { class: 'num' }, 'guard'), h('th', { class: 'num' }, 'safe switching'), h('th', { class: 'num' }, 'unsafe switching'),
+          h('th', { class: 'num' }, 'refined C', h('sub', {}, 'q,q′')), h('th', { class: 'num' }, 'back-unsafe'))),
         h('tbody', {}, r.transitions.map((t) => h('tr', {},
           h('th', {}, `${t.from} → ${t.to}`), volume(t.guard), volume(t.safe_switching), volume(t.unsafe_switching),
           volume(t.refined), volume(t.back_unsafe))))),
       h('h3', {}, 'Convergence of the refinements'),
       h('table', { class: 'table compact', id: 'report-convergence' },
-        h('thead', {}, h('tr', {}, h('th', {}, 'solve'), h('th', {}, 'stop'), h('th', {}, 'steps'), h('th', {}, 'time reached'), h('th', {}, 'residual'), h('th', {}, 'took'))),
+        h('thead', {}, h('tr', {}, h('th', {}, 'solve'), h('th', {}, 'stop'), h('th', { class: 'num' }, 'steps'), h('th', { class: 'num' }, 'time reached'), h('th', { class: 'num' }, 'residual'), h('th', { class: 'num' }, 'took'))),
         h('tbody', {}, r.transitions.map((t) => h('tr', {}, h('th', {}, `refine ${t.from} → ${t.to}`), solveCells(t.solve)))))),
   );
 }

@@ -149,9 +149,9 @@ export function renderSubmit(root) {
       h('button', { type: 'button', onclick: () => loadExample('example-acc.json') }, 'Load the ACC example'),
       h('button', { type: 'button', onclick: () => loadExample('example-dubins.json') }, 'Load the Dubins example'),
       fileName),
+    result,
     editor,
-    h('div', { class: 'submit-row' }, submit, actionNote),
-    result);
+    h('div', { class: 'submit-row' }, submit, actionNote));
 
   form.addEventListener('submit', async (ev) => {
     ev.preventDefault();

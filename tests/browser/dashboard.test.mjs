@@ -1,0 +1,299 @@
+// The dashboard in a real headless Chromium against the real server (started by run.sh):
+// submit the shipped examples from the page, watch the progress bars, read the report, drive the
+// slice viewer and the simulation of the three controllers, see a validation error located in
+// the text, and (with API keys) the key prompt and the read-only refusal. Saves screenshots.
+
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { readFileSync } from 'node:fs';
+import { mkdtempSync, rmSync } from 'node:fs';
+import { tmpdir } from 'node:os';
+import path from 'node:path';
+import { fileURLToPath } from 'node:url';
+import { chromium } from 'playwright-core';
+
+const here = path.dirname(fileURLToPath(import.meta.url));
+const root = path.resolve(here, '../..');
+const ACC = path.join(root, 'api/examples/acc.json');
+const DUBINS = path.join(root, 'api/examples/dubins.json');
+const BASE = process.env.HYCBF_URL;
+const KEYED = process.env.HYCBF_KEYED_URL;
+const SHOTS = process.env.SCREENSHOTS || path.join(here, 'screenshots');
+const CHROMIUM = process.env.CHROMIUM || '/usr/bin/chromium';
+// The ACC synthesis takes about 3 s in the dev profile on 2 idle cores; this bounds a busy machine.
+const SYNTH_TIMEOUT_MS = 240_000;
+
+assert.ok(BASE, 'HYCBF_URL must name the server (run tests/browser/run.sh)');
+
+async function launch() {
+  const profile = mkdtempSync(path.join(tmpdir(), 'hycbf-chromium-'));
+  const browser = await chromium.launchPersistentContext(profile, {
+    executablePath: CHROMIUM,
+    headless: true,
+    viewport: { width: 1280, height: 800 },
+    args: [
+      '--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
+      '--disable-background-networking', '--disable-component-update', '--disable-sync',
+    ],
+  });
+  const page = browser.pages()[0] || await browser.newPage();
+  const problems = [];
+  page.on('pageerror', (e) => problems.push(`page error: ${e.message}`));
+  page.on('console', (m) => { if (m.type() === 'error' && !/status of 40[13]|status of 422|status of 409/.test(m.text())) problems.push(`console: ${m.text()}`); });
+  return {
+    page,
+    problems,
+    async close() {
+      await browser.close();
+      rmSync(profile, { recursive: true, force: true });
+    },
+  };
+}
+
+const shot = (page, name) => page.screenshot({ path: path.join(SHOTS, name), fullPage: false });
+
+/** Submits a spec file through the form's file upload. */
+async function submitFile(page, base, file) {
+  await page.goto(`${base}/#/new`);
+  await page.locator('#spec-file').setInputFiles(file);
+  await page.waitForFunction(() => document.querySelector('#spec-text').value.length > 100);
+  await page.click('#submit-spec');
+  await page.waitForFunction(() => /^#\/automata\/[0-9a-f]+/.test(location.hash), null, { timeout: 15_000 });
+  return page.evaluate(() => location.hash.split('/')[2]);
+}
+
+async function svgText(page, selector) {
+  return page.locator(`${selector} svg`).first().evaluate((n) => n.outerHTML);
+}
+
+test('the dashboard, open server', async (t) => {
+  const { page, problems, close } = await launch();
+  t.after(close);
+
+  await t.test('the shell and its assets are served with types and validators', async () => {
+    const index = await fetch(`${BASE}/`);
+    assert.equal(index.status, 200);
+    assert.match(index.headers.get('content-type'), /^text\/html/);
+    assert.equal(index.headers.get('cache-control'), 'no-cache');
+    const js = await fetch(`${BASE}/ui/app.js`);
+    assert.match(js.headers.get('content-type'), /^text\/javascript/);
+    const etag = js.headers.get('etag');
+    assert.ok(etag, 'assets carry an ETag');
+    const again = await fetch(`${BASE}/ui/app.js`, { headers: { 'If-None-Match': etag } });
+    assert.equal(again.status, 304);
+    const css = await fetch(`${BASE}/ui/style.css`);
+    assert.match(css.headers.get('content-type'), /^text\/css/);
+    const missing = await fetch(`${BASE}/ui/nothing.js`);
+    assert.equal(missing.status, 404);
+    assert.equal((await missing.json()).error.code, 'not_found');
+  });
+
+  let accId;
+  await t.test('ACC submitted from the page: the bar reaches 100% and the report shows', async () => {
+    await page.goto(`${BASE}/`);
+    await page.waitForSelector('#automata td.empty');
+    accId = await submitFile(page, BASE, ACC);
+    const seen = [];
+    const started = Date.now();
+    for (;;) {
+      const st = await page.evaluate(() => {
+        const bar = document.querySelector('#automaton-progress');
+        return { f: Number(bar.dataset.fraction || 0), status: bar.dataset.status, badge: document.querySelector('#automaton-status .badge')?.textContent };
+      });
+      seen.push(st.f);
+      if (st.badge === 'succeeded') break;
+      assert.ok(Date.now() - started < SYNTH_TIMEOUT_MS, `the synthesis did not finish (last ${JSON.stringify(st)})`);
+      await page.waitForTimeout(100);
+    }
+    for (let i = 1; i < seen.length; i++) assert.ok(seen[i] >= seen[i - 1], `progress went back: ${seen}`);
+    assert.equal(await page.locator('#automaton-progress').getAttribute('aria-valuenow'), '100');
+    assert.match(await page.locator('#automaton-progress .bar-label').textContent(), /^100%/);
+    await page.waitForSelector('#theorem2-checks li');
+    assert.match(await page.locator('#theorem2-verdict').textContent(), /holds/);
+    // Two non-empty safe sets, one switch, two feasibility checks: five, all passing.
+    assert.equal(await page.locator('#theorem2-checks li').count(), 5);
+    assert.equal(await page.locator('#theorem2-checks li[data-holds="true"]').count(), 5);
+    const modes = await page.locator('#report-modes tbody tr').allTextContents();
+    assert.equal(modes.length, 2);
+    assert.match(modes[0], /^dry/);
+    assert.match(await page.locator('#report-transitions tbody').textContent(), /dry → ice/);
+    // The figures agree with the API's report.
+    const doc = await (await fetch(`${BASE}/v1/automata/${accId}`)).json();
+    const safe = doc.report.modes[0].safe.count.toLocaleString('en-US');
+    assert.ok(modes[0].includes(safe), `the dry row shows C*_dry's count ${safe}: ${modes[0]}`);
+    await shot(page, '02-report.png');
+  });
+
+  await t.test('the slice viewer draws the chosen grids and follows the controls', async () => {
+    await page.goto(`${BASE}/#/automata/${accId}/slices`);
+    await page.waitForSelector('#slice-figure svg');
+    const first = await svgText(page, '#slice-figure');
+    for (const label of ['dry.safe', 'ice.safe']) assert.ok(first.includes(label), `the default picture has a legend entry ${label}`);
+    // Another grid: the unsafe switching set of dry -> ice.
+    const q1 = await page.locator('#slice-figure').getAttribute('data-query');
+    await page.locator('input[data-grid="dry-ice.unsafe_switching"]').check();
+    await page.waitForFunction((q) => document.querySelector('#slice-figure').dataset.query !== q, q1);
+    await page.waitForFunction(() => !document.querySelector('#slice-figure').classList.contains('busy'));
+    const second = await svgText(page, '#slice-figure');
+    assert.notEqual(second, first);
+    assert.ok(second.includes('dry-ice.unsafe_switching'), 'the new grid is in the legend');
+    assert.match(await page.locator('#slice-figure').getAttribute('data-query'), /grids=dry.safe%2Cice.safe%2Cdry-ice.unsafe_switching|unsafe_switching/);
+    // Move the slider of p (the axes are v and d when x = v, y = d).
+    await page.selectOption('#slice-x', { label: 'v [m/s]' });
+    await page.selectOption('#slice-y', { label: 'd [m]' });
+    await page.waitForSelector('#slider-p');
+    const before = await page.locator('#slider-value-p').textContent();
+    const q2 = await page.locator('#slice-figure').getAttribute('data-query');
+    await page.locator('#slider-p').evaluate((el) => { el.value = String(Number(el.max) - 3); el.dispatchEvent(new Event('input', { bubbles: true })); });
+    const after = await page.locator('#slider-value-p').textContent();
+    assert.notEqual(after, before);
+    assert.match(after, / m$/, 'the slider value is shown in the state\'s unit');
+    await page.waitForFunction((q) => document.querySelector('#slice-figure').dataset.query !== q, q2);
+    await page.waitForFunction(() => !document.querySelector('#slice-figure').classList.contains('busy'));
+    const third = await svgText(page, '#slice-figure');
+    assert.notEqual(third, second);
+    const pValue = after.replace(/ m$/, '').replace(/,/g, '');
+    assert.match(await page.locator('#slice-figure').getAttribute('data-query'), new RegExp(`at=p%3D${pValue.replace('.', '\\.')}`));
+    assert.ok(third.includes(`p = ${pValue}`) || third.includes(`p=${pValue}`) || third.includes(pValue),
+      `the subtitle says the cut p = ${pValue}`);
+    await shot(page, '03-slices.png');
+  });
+
+  await t.test('the three controllers side by side on the ACC scenario', async () => {
+    await page.goto(`${BASE}/#/automata/${accId}/simulate`);
+    await page.waitForSelector('#sim-form');
+    await page.selectOption('#sim-mode', 'dry');
+    await page.fill('#sim-state-p', '0');
+    await page.fill('#sim-state-v', '22');
+    await page.fill('#sim-state-d', '85');
+    await page.fill('#sim-nominal-u', 'm*(30 - v)');
+    await page.fill('#sim-dt', '0.05');
+    await page.fill('#sim-tend', '30');
+    await page.fill('#sim-stop', 'p - 150');
+    await page.click('#sim-run');
+    await page.waitForSelector('#sim-metrics-table tbody tr[data-controller="global"]', { timeout: 60_000 });
+    const violated = async (c) => page.locator(`#sim-metrics-table tr[data-controller="${c}"]`).getAttribute('data-violated');
+    assert.equal(await violated('switch_aware'), 'false');
+    assert.equal(await violated('switch_unaware'), 'true');
+    assert.equal(await violated('global'), 'false');
+    const aware = await page.locator('#sim-metrics-table tr[data-controller="switch_aware"]').textContent();
+    assert.match(aware, /in the safe switching set/);
+    assert.match(await page.locator('#sim-metrics-table tr[data-controller="switch_unaware"]').textContent(), /outside the safe switching set/);
+    await page.waitForFunction(() => document.querySelectorAll('#sim-figures svg').length === 3, null, { timeout: 60_000 });
+    const svgs = await page.locator('#sim-figures svg').evaluateAll((ns) => ns.map((n) => n.outerHTML));
+    assert.equal(new Set(svgs).size, 3, 'each controller has its own picture');
+    await page.locator('#sim-metrics').scrollIntoViewIfNeeded();
+    await shot(page, '04-simulation.png');
+  });
+
+  await t.test('the list shows a running job with its progress bar, and cancels it', async () => {
+    // Dubins (2 million nodes, high accuracy) runs long enough to be seen and cancelled.
+    const id = await submitFile(page, BASE, DUBINS);
+    await page.goto(`${BASE}/#/`);
+    const row = page.locator(`#automata tr[data-id="${id}"]`);
+    await row.waitFor();
+    await page.waitForFunction((id) => {
+      const bar = document.querySelector(`#automata tr[data-id="${id}"] .progress`);
+      return bar && !bar.hidden && bar.dataset.status === 'running' && Number(bar.dataset.fraction) >= 0.05;
+    }, id, { timeout: 120_000, polling: 200 });
+    assert.equal(await row.locator('.badge').textContent(), 'running');
+    // The ACC row below it is done: a full bar and its time.
+    const accRow = page.locator(`#automata tr[data-id="${accId}"]`);
+    assert.equal(await accRow.getAttribute('data-status'), 'succeeded');
+    assert.equal(await accRow.locator('.progress').getAttribute('aria-valuenow'), '100');
+    await shot(page, '01-list-running.png');
+    await row.locator('button', { hasText: 'Cancel' }).click();
+    await page.waitForFunction((id) => document.querySelector(`#automata tr[data-id="${id}"]`)?.dataset.status === 'cancelled', id, { timeout: 15_000 });
+    // Delete asks once more, then removes the row.
+    await row.locator('button.danger').click();
+    await row.locator('button.danger', { hasText: 'Really delete?' }).click();
+    await page.waitForFunction((id) => !document.querySelector(`#automata tr[data-id="${id}"]`), id, { timeout: 10_000 });
+    const gone = await fetch(`${BASE}/v1/automata/${id}`);
+    assert.equal(gone.status, 404);
+  });
+
+  await t.test('a simulation error lands next to its field', async () => {
+    await page.goto(`${BASE}/#/automata/${accId}/simulate`);
+    await page.waitForSelector('#sim-form');
+    await page.fill('#sim-nominal-u', 'm*(30 - speed)');
+    await page.click('#sim-run');
+    const note = page.locator('.field-note .note-error').first();
+    await note.waitFor({ timeout: 30_000 });
+    assert.match(await note.textContent(), /\/nominal\/0/);
+    assert.match(await note.textContent(), /speed/);
+  });
+
+  await t.test('an invalid spec: the error path and the offending text are shown', async () => {
+    const spec = JSON.parse(readFileSync(ACC, 'utf8'));
+    spec.name = 'acc-typo';
+    spec.modes[0].f[1] = '-(0.3 + 15*v + 0.75*w^2)/m';
+    await page.goto(`${BASE}/#/new`);
+    await page.fill('#spec-text', JSON.stringify(spec, null, 2));
+    await page.click('#submit-spec');
+    await page.waitForSelector('#spec-error');
+    assert.equal(await page.locator('#error-path').textContent(), '/modes/0/f/1');
+    assert.match(await page.locator('#spec-error .error-path').textContent(), /modes\[0\] “dry” › f\[1\]/);
+    assert.match(await page.locator('#error-message').textContent(), /unknown name `w`/);
+    // The unknown name is marked in the editor and in the excerpt, on its line.
+    assert.equal(await page.locator('.editor .backdrop mark').textContent(), 'w');
+    assert.equal(await page.locator('#spec-error .excerpt mark').textContent(), 'w');
+    const line = await page.locator('.editor .gutter .err-line').textContent();
+    const text = await page.locator('#spec-text').inputValue();
+    assert.match(text.split('\n')[Number(line) - 1], /0\.75\*w\^2/);
+    const sel = await page.locator('#spec-text').evaluate((t) => t.value.slice(t.selectionStart, t.selectionEnd));
+    assert.equal(sel, 'w');
+    await shot(page, '05-validation-error.png');
+  });
+
+  await t.test('no script errors', () => {
+    assert.deepEqual(problems, []);
+  });
+});
+
+test('the dashboard with API keys', { skip: KEYED ? false : 'the binary has no --api-key (branch limits not merged)' }, async (t) => {
+  const { page, problems, close } = await launch();
+  t.after(close);
+
+  await t.test('the shell is public; the page asks for a key; the rw key submits', async () => {
+    assert.equal((await fetch(`${KEYED}/`)).status, 200);
+    assert.equal((await fetch(`${KEYED}/ui/app.js`)).status, 200);
+    assert.equal((await fetch(`${KEYED}/v1/automata`)).status, 401);
+    await page.goto(`${KEYED}/`);
+    await page.waitForSelector('#key-banner:not([hidden])');
+    assert.match(await page.locator('#key-reason').textContent(), /needs an API key/);
+    await page.fill('#key-input', 'not-a-key');
+    await page.click('#key-form button[type=submit]');
+    await page.waitForFunction(() => /did not accept/.test(document.querySelector('#key-reason').textContent) && !document.querySelector('#key-banner').hidden);
+    await page.fill('#key-input', process.env.HYCBF_RW_KEY);
+    await page.click('#key-form button[type=submit]');
+    await page.waitForSelector('#automata td.empty');
+    assert.ok(await page.locator('#key-banner').isHidden());
+    const id = await submitFile(page, KEYED, ACC);
+    await page.waitForSelector('#automaton-status .badge');
+    const stored = await fetch(`${KEYED}/v1/automata/${id}`, { headers: { Authorization: `Bearer ${process.env.HYCBF_RW_KEY}` } });
+    assert.equal(stored.status, 200);
+  });
+
+  await t.test('the ro key reads the list and is told it is read-only on POST', async () => {
+    await page.goto(`${KEYED}/#/`);
+    await page.click('#key-status button');
+    await page.waitForSelector('#key-banner:not([hidden])');
+    await page.fill('#key-input', process.env.HYCBF_RO_KEY);
+    await page.click('#key-form button[type=submit]');
+    await page.waitForSelector('#automata tbody tr[data-id]');
+    await page.goto(`${KEYED}/#/new`);
+    const spec = JSON.parse(readFileSync(ACC, 'utf8'));
+    spec.name = 'acc-read-only';
+    await page.fill('#spec-text', JSON.stringify(spec, null, 2));
+    await page.click('#submit-spec');
+    const note = page.locator('.submit-row .note-error');
+    await note.waitFor();
+    assert.match(await note.textContent(), /This key is read-only/);
+    assert.equal(await note.getAttribute('data-code'), 'forbidden');
+    await shot(page, '06-read-only.png');
+  });
+
+  await t.test('no script errors', () => {
+    assert.deepEqual(problems, []);
+  });
+});

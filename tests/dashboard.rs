@@ -1,0 +1,107 @@
+//! The dashboard's static shell against a real server (random loopback port, temporary SQLite
+//! file): every embedded file answers with its content type and validators, a matching
+//! `If-None-Match` gives 304, unknown names are 404 `not_found`, and the page refers only to files
+//! the server has (nothing from another host). The page itself runs in tests/browser.
+
+use std::time::{Duration, Instant};
+
+use hycbf::service::{self, dashboard, ServiceConfig};
+
+struct Server {
+    base: String,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    handle: tokio::task::JoinHandle<Result<(), service::ServiceError>>,
+    _dir: tempfile::TempDir,
+}
+
+async fn start() -> Server {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = ServiceConfig::new(dir.path().join("hycbf.db"));
+    config.jobs.workers = 1;
+    config.shutdown_grace = Duration::from_secs(5);
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let base = format!("http://{}", listener.local_addr().unwrap());
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let handle = tokio::spawn(service::run(config, listener, async move {
+        let _ = rx.await;
+    }));
+    let client = reqwest::Client::new();
+    let started = Instant::now();
+    while client.get(format!("{base}/healthz")).send().await.map(|r| r.status() != 200).unwrap_or(true) {
+        assert!(started.elapsed() < Duration::from_secs(20), "the server did not come up");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    Server { base, stop: Some(tx), handle, _dir: dir }
+}
+
+impl Server {
+    async fn stop(mut self) {
+        let _ = self.stop.take().unwrap().send(());
+        self.handle.await.unwrap().unwrap();
+    }
+}
+
+fn expected_type(name: &str) -> &'static str {
+    match name.rsplit('.').next().unwrap() {
+        "html" => "text/html; charset=utf-8",
+        "css" => "text/css; charset=utf-8",
+        "js" => "text/javascript; charset=utf-8",
+        "svg" => "image/svg+xml",
+        "json" => "application/json",
+        other => panic!("an asset of unexpected type .{other}"),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_asset_is_served_with_its_type_and_a_validator() {
+    let srv = start().await;
+    let client = reqwest::Client::new();
+
+    let index = client.get(format!("{}/", srv.base)).send().await.unwrap();
+    assert_eq!(index.status(), 200);
+    assert_eq!(index.headers()["content-type"], "text/html; charset=utf-8");
+    assert_eq!(index.headers()["cache-control"], "no-cache");
+    assert!(index.headers()["content-security-policy"].to_str().unwrap().contains("default-src 'self'"));
+    let html = index.text().await.unwrap();
+    assert!(html.contains(r#"<script type="module" src="/ui/app.js">"#));
+
+    let names: Vec<&str> = dashboard::asset_names().collect();
+    for name in &names {
+        let r = client.get(format!("{}/ui/{name}", srv.base)).send().await.unwrap();
+        assert_eq!(r.status(), 200, "/ui/{name}");
+        assert_eq!(r.headers()["content-type"], expected_type(name), "/ui/{name}");
+        assert_eq!(r.headers()["x-content-type-options"], "nosniff");
+        let etag = r.headers()["etag"].to_str().unwrap().to_string();
+        let body = r.text().await.unwrap();
+        assert!(!body.is_empty(), "/ui/{name} is empty");
+        // Nothing is loaded from elsewhere: no absolute URLs in the page, its scripts or styles.
+        if !name.ends_with(".json") && !name.ends_with(".svg") {
+            assert!(!body.contains("http://") && !body.contains("https://"), "/ui/{name} refers to another host");
+        }
+        // Every module it imports is one the server has.
+        for import in body.split("from './").skip(1) {
+            let file = &import[..import.find('\'').unwrap()];
+            assert!(names.contains(&file), "/ui/{name} imports {file}, which is not embedded");
+        }
+        let again = client.get(format!("{}/ui/{name}", srv.base)).header("if-none-match", &etag).send().await.unwrap();
+        assert_eq!(again.status(), 304, "/ui/{name} with its ETag");
+        let other =
+            client.get(format!("{}/ui/{name}", srv.base)).header("if-none-match", "\"x\"").send().await.unwrap();
+        assert_eq!(other.status(), 200, "/ui/{name} with another ETag");
+    }
+    for asset in ["style.css", "app.js", "favicon.svg"] {
+        assert!(html.contains(&format!("/ui/{asset}")), "the page loads /ui/{asset}");
+    }
+
+    // The examples are the repository's own files, byte for byte.
+    let acc = client.get(format!("{}/ui/example-acc.json", srv.base)).send().await.unwrap().text().await.unwrap();
+    assert_eq!(acc, include_str!("../api/examples/acc.json"));
+
+    for missing in ["nothing.js", "..%2Fsrc%2Flib.rs", "index.htm"] {
+        let r = client.get(format!("{}/ui/{missing}", srv.base)).send().await.unwrap();
+        assert_eq!(r.status(), 404, "/ui/{missing}");
+        let body: serde_json::Value = r.json().await.unwrap();
+        assert_eq!(body["error"]["code"], "not_found");
+    }
+    srv.stop().await;
+}
