@@ -35,11 +35,11 @@ export function renderAutomaton(root, id, tab) {
   let confirming = false;
 
   root.append(
-    h('div', { class: 'crumbs' }, h('a', { href: '#/' }, '← Automata')),
     h('div', { class: 'page-head' },
-      h('div', {}, title, h('div', { class: 'muted' }, h('code', {}, id))),
+      h('div', {},
+        h('div', { class: 'title-line' }, title, h('code', { class: 'muted' }, id)),
+        h('div', { class: 'progress-row' }, bar.el, jobLine)),
       h('div', { class: 'head-status' }, status, cancelBtn, deleteBtn, actionNote)),
-    h('div', { class: 'progress-row' }, bar.el, jobLine),
     tabBar,
     body);
 

@@ -51,7 +51,7 @@ export function renderSimulate(root, doc) {
 
   const form = h('form', { class: 'sim-form', id: 'sim-form' },
     h('div', { class: 'sim-fields' },
-      h('fieldset', {}, h('legend', {}, 'Start'),
+      h('fieldset', { class: 'inline' }, h('legend', {}, 'Start'),
         field('/mode', 'mode', modeSel),
         spec.states.map((s, k) => field(`/state/${k}`, withUnit(s, units), stateInputs[k],
           `grid ${num(spec.grid.lo[k])} … ${num(spec.grid.hi[k])}`))),
@@ -59,7 +59,7 @@ export function renderSimulate(root, doc) {
         spec.controls.map((c, k) => field(`/nominal/${k}`, withUnit(c, units), nominalInputs[k],
           'an expression of the states and params, filtered at every step')),
         field('/stop', 'stop when ≥ 0 (optional)', stopInput, 'an expression, e.g. p - 150')),
-      h('fieldset', {}, h('legend', {}, 'Time'),
+      h('fieldset', { class: 'inline' }, h('legend', {}, 'Time'),
         field('/dt', 'dt [s]', dtInput, 'the control is held for dt'),
         field('/t_end', 't_end [s]', tEndInput))),
     h('div', { class: 'submit-row' }, runBtn, runNote,
@@ -111,7 +111,7 @@ export function renderSimulate(root, doc) {
         const m = res.metrics;
         return h('tr', { dataset: { controller: key, violated: String(m.violated) } },
           h('th', {}, label),
-          h('td', {}, h('span', { class: m.violated ? 'fail' : 'pass', dataset: { field: 'violated' } }, m.violated ? '✗ violated' : '✓ not violated')),
+          h('td', { class: 'nowrap' }, h('span', { class: m.violated ? 'fail' : 'pass', dataset: { field: 'violated' } }, m.violated ? '✗ violated' : '✓ not violated')),
           h('td', { class: 'num' }, num(m.min_constraint, 4)),
           h('td', { class: 'num' }, num(m.min_cbf, 4)),
           h('td', { class: 'num' }, `${num(m.t_final, 4)} s`),

@@ -106,7 +106,7 @@ export function renderSlices(root, doc) {
     if (at.length) params.set('at', at.join(','));
     const w = Math.round(Math.max(560, Math.min(900, figure.clientWidth || 860)));
     params.set('width', String(w));
-    params.set('height', String(Math.round(w * 0.7)));
+    params.set('height', String(Math.round(w * 0.62)));
     return params;
   }
 
@@ -178,12 +178,13 @@ export function renderSlices(root, doc) {
     }
     for (const [group, items] of groups) {
       items.sort((a, b) => MODE_KINDS.indexOf(a.kind) - MODE_KINDS.indexOf(b.kind));
-      gridBox.append(h('div', { class: 'grid-group' }, h('div', { class: 'grid-group-name' }, group),
+      const isTransition = items.some(({ kind }) => !MODE_KINDS.includes(kind));
+      gridBox.append(h('div', { class: `grid-group${isTransition ? ' transition' : ''}` }, h('div', { class: 'grid-group-name' }, group),
         items.map(({ name, kind }) => {
           const c = h('input', { type: 'checkbox', value: name, checked: wanted.has(name), dataset: { grid: name } });
           c.addEventListener('change', redrawSoon);
           checks.set(name, c);
-          return h('label', { class: 'check', title: KIND_HELP[kind] || '' }, c, h('code', {}, name));
+          return h('label', { class: 'check', title: `${name}: ${KIND_HELP[kind] || kind}` }, c, h('code', {}, kind));
         })));
     }
     states.forEach((s, k) => {
