@@ -34,21 +34,21 @@ export function renderReport(root, doc) {
     checks.push(h('li', { class: c.holds ? 'ok' : 'bad', dataset: { check: 'nonempty', holds: String(c.holds) } },
       passMark(c.holds),
       h('span', {}, 'C*', h('sub', {}, c.mode), ' is non-empty'),
-      h('span', { class: 'muted' }, `${num(c.safe_count)} grid nodes`)));
+      h('span', { class: 'muted' }, `condition 1 · ${num(c.safe_count)} grid nodes`)));
   }
   for (const c of t2.switching) {
     checks.push(h('li', { class: c.holds ? 'ok' : 'bad', dataset: { check: 'switching', holds: String(c.holds) } },
       passMark(c.holds),
       h('span', {}, `${c.from} → ${c.to}: the guard meets C*`, h('sub', {}, c.from), ' ∩ C*', h('sub', {}, c.to),
         ' (or C*', h('sub', {}, c.from), ' never reaches it)'),
-      h('span', { class: 'muted' }, `${num(c.safe_both_in_guard)} of the ${num(c.safe_from_in_guard)} guard nodes of C*`, h('sub', {}, c.from),
+      h('span', { class: 'muted' }, `condition 2 · ${num(c.safe_both_in_guard)} of the ${num(c.safe_from_in_guard)} guard nodes of C*`, h('sub', {}, c.from),
         ` are in C*`, h('sub', {}, c.to))));
   }
   for (const c of t2.control_feasibility) {
     checks.push(h('li', { class: c.holds ? 'ok' : 'bad', dataset: { check: 'feasibility', holds: String(c.holds) } },
       passMark(c.holds),
       h('span', {}, `${c.mode}: an admissible control meets every constraint of K*`, h('sub', {}, c.mode)),
-      h('span', { class: 'muted' }, `${num(c.infeasible)} infeasible of ${num(c.checked)} nodes checked (${percent(c.infeasible_fraction, 2)})`)));
+      h('span', { class: 'muted' }, `condition 3 · ${num(c.infeasible)} infeasible of ${num(c.checked)} nodes checked (${percent(c.infeasible_fraction, 2)})`)));
   }
   const passed = [...t2.nonempty_safe_sets, ...t2.switching, ...t2.control_feasibility].filter((c) => c.holds).length;
   const total = t2.nonempty_safe_sets.length + t2.switching.length + t2.control_feasibility.length;
@@ -86,7 +86,16 @@ export function renderReport(root, doc) {
           ? h('table', { class: 'table compact' },
             h('thead', {}, h('tr', {}, h('th', {}, 'step-1 refinement'), h('th', {}, 'stop'), h('th', {}, 'steps'), h('th', {}, 'time'), h('th', {}, 'residual'), h('th', {}, 'took'))),
             h('tbody', {}, r.modes.map((m) => h('tr', {}, h('th', {}, m.name), solveCells(m.refinement)))))
-          : null)),
+          : null,
+        h('h3', {}, 'State space'),
+        h('table', { class: 'table compact', id: 'report-states' },
+          h('thead', {}, h('tr', {}, h('th', {}, 'state'), h('th', {}, 'unit'), h('th', { class: 'num' }, 'from'), h('th', { class: 'num' }, 'to'), h('th', { class: 'num' }, 'nodes'))),
+          h('tbody', {}, spec.states.map((st, k) => h('tr', {},
+            h('th', {}, st), h('td', {}, (spec.units || {})[st] || '–'),
+            h('td', { class: 'num' }, num(spec.grid.lo[k])), h('td', { class: 'num' }, num(spec.grid.hi[k])),
+            h('td', { class: 'num' }, `${num(spec.grid.points[k])}${(spec.grid.periodic || []).includes(st) ? ' (periodic)' : ''}`))))),
+        h('p', { class: 'muted small' }, spec.transitions.map((t, i) => [i ? h('br') : null,
+          `${t.from} → ${t.to} when `, h('code', {}, typeof t.guard === 'string' ? `${t.guard} ≥ 0` : JSON.stringify(t.guard))])))),
 
     h('section', { class: 'panel' },
       h('h2', {}, 'Transitions'),
