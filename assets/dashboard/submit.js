@@ -104,13 +104,14 @@ export function renderSubmit(root) {
       ? h('div', { class: 'error-path' },
         h('span', { class: 'error-label' }, 'Field'),
         h('code', { class: 'path', id: 'error-path' }, err.path),
-        spec ? h('span', { class: 'muted' }, describePointer(err.path, spec)) : null)
+        spec ? h('span', { class: 'muted' }, describePointer(err.path, spec)) : null,
+        err.kind ? h('span', { class: 'muted kind' }, `(${err.kind.replace(/_/g, ' ')})`) : null)
       : null;
     let excerpt = null;
     if (mark) {
       const lines = text.split('\n');
-      const from = Math.max(1, mark.line - 2);
-      const to = Math.min(lines.length, mark.line + 2);
+      const from = Math.max(1, mark.line - 1);
+      const to = Math.min(lines.length, mark.line + 1);
       const rows = [];
       for (let l = from; l <= to; l++) {
         const line = lines[l - 1];
@@ -125,17 +126,16 @@ export function renderSubmit(root) {
           h('span', { class: 'ex-no' }, String(l)), h('span', {}, body)));
       }
       excerpt = h('div', { class: 'excerpt' },
-        h('div', { class: 'muted' }, at && !at.exact ? `Nearest text to ${err.path} (the field is missing there):` : `Line ${mark.line}:`),
+        at && !at.exact ? h('div', { class: 'muted' }, `Nearest text to ${err.path} (the field is missing there):`) : null,
         h('pre', {}, rows));
     }
     clear(result).append(h('div', { class: 'error-panel', role: 'alert', id: 'spec-error', dataset: { code: err.code } },
       h('div', { class: 'error-title' }, err.status === 422 ? 'The spec is not valid' : `The server refused it (${err.status})`),
       where,
       h('p', { class: 'error-message', id: 'error-message' }, err.message),
-      err.kind ? h('p', { class: 'muted' }, `kind: ${err.kind}`) : null,
       excerpt));
     if (mark) {
-      textarea.focus();
+      textarea.focus({ preventScroll: true });
       textarea.setSelectionRange(mark.start, Math.max(mark.end, mark.start + 1));
       const lineHeight = parseFloat(getComputedStyle(textarea).lineHeight) || 20;
       textarea.scrollTop = Math.max(0, (mark.line - 5) * lineHeight);
