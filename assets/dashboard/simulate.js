@@ -7,7 +7,7 @@ import { postJSON, request } from './api.js';
 import { clear, errorNote, h, inlineSvg, num, showNote, withUnit } from './dom.js';
 
 const CONTROLLERS = [
-  ['switch_aware', 'switch-aware', 'the refined CBFs h_{q,q′} of the next switches'],
+  ['switch_aware', 'switch-aware', 'the refined CBF of each switch ahead'],
   ['switch_unaware', 'switch-unaware', 'the local CBF of the current mode only'],
   ['global', 'global', 'one CBF for every mode'],
 ];
@@ -134,7 +134,25 @@ export function renderSimulate(root, doc) {
     clear(figures);
     const panels = chosen.map(([key, label, help]) => {
       const fig = h('div', { class: 'figure small-figure', dataset: { controller: key } }, h('p', { class: 'muted' }, 'drawing…'));
-      figures.append(h('div', { class: 'sim-panel' }, h('h3', {}, label), h('div', { class: 'muted small' }, help), fig));
+      const panel = h('div', { class: 'sim-panel', dataset: { controller: key } });
+      const toggle = h('button', {
+        type: 'button', class: 'small enlarge', 'aria-pressed': 'false',
+        onclick: () => {
+          const large = !panel.classList.contains('large');
+          for (const other of figures.querySelectorAll('.sim-panel.large')) {
+            other.classList.remove('large');
+            const b = other.querySelector('button.enlarge');
+            b.textContent = 'Enlarge';
+            b.setAttribute('aria-pressed', 'false');
+          }
+          panel.classList.toggle('large', large);
+          toggle.textContent = large ? 'Side by side' : 'Enlarge';
+          toggle.setAttribute('aria-pressed', String(large));
+          if (large) panel.scrollIntoView({ block: 'start', behavior: 'instant' });
+        },
+      }, 'Enlarge');
+      panel.append(h('div', { class: 'sim-panel-head' }, h('div', {}, h('h3', {}, label), h('div', { class: 'muted small' }, help)), toggle), fig);
+      figures.append(panel);
       return fig;
     });
     const url = `/v1/automata/${encodeURIComponent(id)}/simulate`;

@@ -66,6 +66,11 @@ async function svgText(page, selector) {
   return page.locator(`${selector} svg`).first().evaluate((n) => n.outerHTML);
 }
 
+/** The text elements of the SVG shown in `selector`, trimmed. */
+async function svgLabels(page, selector) {
+  return page.locator(`${selector} svg`).first().evaluate((n) => [...n.querySelectorAll('text')].map((t) => t.textContent.trim()));
+}
+
 test('the dashboard, open server', async (t) => {
   const { page, problems, close } = await launch();
   t.after(close);
@@ -128,7 +133,9 @@ test('the dashboard, open server', async (t) => {
     await page.goto(`${BASE}/#/automata/${accId}/slices`);
     await page.waitForSelector('#slice-figure svg');
     const first = await svgText(page, '#slice-figure');
-    for (const label of ['dry.safe', 'ice.safe']) assert.ok(first.includes(label), `the default picture has a legend entry ${label}`);
+    const labels1 = await svgLabels(page, '#slice-figure');
+    for (const label of ['dry.safe', 'ice.safe']) assert.ok(labels1.includes(label), `the default picture has a legend entry ${label}: ${labels1}`);
+    assert.ok(labels1.includes('p [m]') && labels1.includes('v [m/s]'), `the axes are p and v with units: ${labels1}`);
     // Another grid: the unsafe switching set of dry -> ice.
     const q1 = await page.locator('#slice-figure').getAttribute('data-query');
     await page.locator('input[data-grid="dry-ice.unsafe_switching"]').check();
@@ -136,7 +143,8 @@ test('the dashboard, open server', async (t) => {
     await page.waitForFunction(() => !document.querySelector('#slice-figure').classList.contains('busy'));
     const second = await svgText(page, '#slice-figure');
     assert.notEqual(second, first);
-    assert.ok(second.includes('dry-ice.unsafe_switching'), 'the new grid is in the legend');
+    const labels2 = await svgLabels(page, '#slice-figure');
+    assert.ok(labels2.includes('dry-ice.unsafe_switching'), `the new grid is in the legend: ${labels2}`);
     assert.match(await page.locator('#slice-figure').getAttribute('data-query'), /grids=dry.safe%2Cice.safe%2Cdry-ice.unsafe_switching|unsafe_switching/);
     // Move the slider of p (the axes are v and d when x = v, y = d).
     await page.selectOption('#slice-x', { label: 'v [m/s]' });
@@ -154,8 +162,9 @@ test('the dashboard, open server', async (t) => {
     assert.notEqual(third, second);
     const pValue = after.replace(/ m$/, '').replace(/,/g, '');
     assert.match(await page.locator('#slice-figure').getAttribute('data-query'), new RegExp(`at=p%3D${pValue.replace('.', '\\.')}`));
-    assert.ok(third.includes(`p = ${pValue}`) || third.includes(`p=${pValue}`) || third.includes(pValue),
-      `the subtitle says the cut p = ${pValue}`);
+    const labels3 = await svgLabels(page, '#slice-figure');
+    assert.ok(labels3.some((l) => l.includes(`p = ${pValue}`)), `the subtitle says the cut p = ${pValue}: ${labels3}`);
+    assert.ok(labels3.includes('d [m]') && labels3.includes('v [m/s]'), `the axes are now v and d: ${labels3}`);
     await shot(page, '03-slices.png');
   });
 
@@ -182,8 +191,14 @@ test('the dashboard, open server', async (t) => {
     await page.waitForFunction(() => document.querySelectorAll('#sim-figures svg').length === 3, null, { timeout: 60_000 });
     const svgs = await page.locator('#sim-figures svg').evaluateAll((ns) => ns.map((n) => n.outerHTML));
     assert.equal(new Set(svgs).size, 3, 'each controller has its own picture');
-    await page.locator('#sim-metrics').scrollIntoViewIfNeeded();
-    await shot(page, '04-simulation.png');
+    await page.screenshot({ path: path.join(SHOTS, '04-simulation.png'), fullPage: true });
+    // One picture at full size, for reading.
+    await page.locator('.sim-panel[data-controller="switch_unaware"] button.enlarge').click();
+    assert.ok(await page.locator('.sim-panel[data-controller="switch_unaware"]').evaluate((p) => p.classList.contains('large')));
+    const labels = await svgLabels(page, '.sim-panel[data-controller="switch_unaware"]');
+    assert.ok(labels.some((l) => /VIOLATED/.test(l)), `the switch-unaware picture says the constraint was violated: ${labels}`);
+    assert.ok(labels.includes('dry.safe') && labels.includes('ice.safe'), `the trajectory is drawn over both safe sets: ${labels}`);
+    await shot(page, '04b-simulation-enlarged.png');
   });
 
   await t.test('the list shows a running job with its progress bar, and cancels it', async () => {
