@@ -34,7 +34,7 @@ use tokio::net::TcpListener;
 
 use crate::jobs::{JobConfig, JobPool};
 use crate::spec::SpecLimits;
-use crate::store::{Store, StoreError};
+use crate::store::{Store, StoreError, StoreOptions};
 
 use filter_cache::FilterCache;
 use metrics::Metrics;
@@ -83,6 +83,8 @@ pub struct ServiceConfig {
     pub shutdown_grace: Duration,
     /// API keys; empty means every route is open (`service::auth`).
     pub api_keys: auth::ApiKeys,
+    /// Busy timeout, write retries and size cap of the store.
+    pub store: StoreOptions,
 }
 
 impl ServiceConfig {
@@ -97,6 +99,7 @@ impl ServiceConfig {
             spec_limits: SpecLimits::default(),
             shutdown_grace: Duration::from_secs(10),
             api_keys: auth::ApiKeys::default(),
+            store: StoreOptions::default(),
         }
     }
 }
@@ -302,7 +305,7 @@ pub async fn run(
     listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServiceError> {
-    let store = Store::open(&config.db).await?;
+    let store = Store::open_with(&config.db, config.store.clone()).await?;
     // Jobs left running by a process that died: queued again at once if their heartbeat is stale
     // (the reaper catches the rest once it is).
     let stale_ms = config.jobs.stale_after.as_millis() as i64;
