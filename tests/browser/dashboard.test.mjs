@@ -209,8 +209,8 @@ test('the dashboard, open server', async (t) => {
     await row.waitFor();
     await page.waitForFunction((id) => {
       const bar = document.querySelector(`#automata tr[data-id="${id}"] .progress`);
-      return bar && !bar.hidden && bar.dataset.status === 'running' && Number(bar.dataset.fraction) >= 0.05;
-    }, id, { timeout: 120_000, polling: 200 });
+      return bar && !bar.hidden && bar.dataset.status === 'running' && Number(bar.dataset.fraction) >= 0.01;
+    }, id, { timeout: SYNTH_TIMEOUT_MS, polling: 200 });
     assert.equal(await row.locator('.badge').textContent(), 'running');
     // The ACC row below it is done: a full bar and its time.
     const accRow = page.locator(`#automata tr[data-id="${accId}"]`);

@@ -34,7 +34,9 @@ url=""
 start_server() {
   local name="$1"
   shift
-  "$bin" serve --addr 127.0.0.1:0 --db "$work/$name.db" --workers 1 "$@" >"$work/$name.out" 2>"$work/$name.err" &
+  # Normal solver priority: under SCHED_IDLE (the default) a busy machine would starve the jobs.
+  "$bin" serve --addr 127.0.0.1:0 --db "$work/$name.db" --workers 1 --solver-priority normal "$@" \
+    >"$work/$name.out" 2>"$work/$name.err" &
   pids+=("$!")
   local pid=$!
   for _ in $(seq 1 300); do
