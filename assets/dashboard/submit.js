@@ -82,8 +82,8 @@ export function renderSubmit(root) {
     let at = null;
     const lc = /line (\d+),? column (\d+)/.exec(err.message);
     if (err.code === 'malformed_json' && lc) {
-      const off = offsetOf(text, Number(lc[1]), Number(lc[2]));
-      at = { start: Math.max(0, off - 1), end: off, exact: true };
+      const off = Math.min(offsetOf(text, Number(lc[1]), Number(lc[2])), Math.max(0, text.length - 1));
+      at = { start: off, end: off + 1, exact: true };
     } else if (err.path) {
       at = rangeOf(text, err.path);
       // An expression error says where in the string: mark that token.
@@ -95,6 +95,16 @@ export function renderSubmit(root) {
         if (s + len < at.end) at = { ...at, start: s, end: s + len };
       } else if (at && !at.exact && at.keyStart !== undefined) {
         at = { ...at, end: Math.min(at.end, at.start + 1) };
+      }
+      // A whole object or array (a missing field, say): mark where the parser stopped, if it
+      // said, or else the opening bracket, rather than paint every line of it.
+      if (at && text.slice(at.start, at.end).includes('\n')) {
+        if (lc) {
+          const off = Math.min(offsetOf(text, Number(lc[1]), Number(lc[2])), Math.max(0, text.length - 1));
+          at = { ...at, start: off, end: off + 1 };
+        } else {
+          at = { ...at, end: at.start + 1 };
+        }
       }
     }
     mark = at ? { start: at.start, end: at.end, line: lineOf(text, at.start) } : null;

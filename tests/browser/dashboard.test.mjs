@@ -279,6 +279,7 @@ test('the dashboard with API keys', { skip: KEYED ? false : 'the binary has no -
     await page.fill('#key-input', 'not-a-key');
     await page.click('#key-form button[type=submit]');
     await page.waitForFunction(() => /did not accept/.test(document.querySelector('#key-reason').textContent) && !document.querySelector('#key-banner').hidden);
+    await shot(page, '06-key-prompt.png');
     await page.fill('#key-input', process.env.HYCBF_RW_KEY);
     await page.click('#key-form button[type=submit]');
     await page.waitForSelector('#automata td.empty');
@@ -305,7 +306,7 @@ test('the dashboard with API keys', { skip: KEYED ? false : 'the binary has no -
     await note.waitFor();
     assert.match(await note.textContent(), /This key is read-only/);
     assert.equal(await note.getAttribute('data-code'), 'forbidden');
-    await shot(page, '06-read-only.png');
+    await shot(page, '07-read-only.png');
   });
 
   await t.test('no script errors', () => {
