@@ -150,18 +150,25 @@ test('the dashboard, open server', async (t) => {
     await page.selectOption('#slice-x', { label: 'v [m/s]' });
     await page.selectOption('#slice-y', { label: 'd [m]' });
     await page.waitForSelector('#slider-p');
+    // Wait for the v-d picture itself (an earlier one may still be on its way).
+    await page.waitForFunction(() => {
+      const f = document.querySelector('#slice-figure');
+      return /(^|&)x=v&y=d&/.test(f.dataset.query || '') && !f.classList.contains('busy');
+    });
+    const middle = await svgText(page, '#slice-figure');
+    assert.notEqual(middle, second);
     const before = await page.locator('#slider-value-p').textContent();
-    const q2 = await page.locator('#slice-figure').getAttribute('data-query');
     await page.locator('#slider-p').evaluate((el) => { el.value = String(Number(el.max) - 3); el.dispatchEvent(new Event('input', { bubbles: true })); });
     const after = await page.locator('#slider-value-p').textContent();
     assert.notEqual(after, before);
     assert.match(after, / m$/, 'the slider value is shown in the state\'s unit');
-    await page.waitForFunction((q) => document.querySelector('#slice-figure').dataset.query !== q, q2);
-    await page.waitForFunction(() => !document.querySelector('#slice-figure').classList.contains('busy'));
-    const third = await svgText(page, '#slice-figure');
-    assert.notEqual(third, second);
     const pValue = after.replace(/ m$/, '').replace(/,/g, '');
-    assert.match(await page.locator('#slice-figure').getAttribute('data-query'), new RegExp(`at=p%3D${pValue.replace('.', '\\.')}`));
+    await page.waitForFunction((p) => {
+      const f = document.querySelector('#slice-figure');
+      return (f.dataset.query || '').includes(`at=p%3D${p}&`) && !f.classList.contains('busy');
+    }, pValue);
+    const third = await svgText(page, '#slice-figure');
+    assert.notEqual(third, middle, 'moving the slider changes the picture');
     const labels3 = await svgLabels(page, '#slice-figure');
     assert.ok(labels3.some((l) => l.includes(`p = ${pValue}`)), `the subtitle says the cut p = ${pValue}: ${labels3}`);
     assert.ok(labels3.includes('d [m]') && labels3.includes('v [m/s]'), `the axes are now v and d: ${labels3}`);
