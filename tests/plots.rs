@@ -65,6 +65,7 @@ impl Server {
             stale_after: Duration::from_secs(2),
             poll: Duration::from_millis(100),
             max_attempts: 5,
+            max_job_time: None,
         };
         config.shutdown_grace = Duration::from_secs(5);
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();

@@ -7,7 +7,7 @@
 //! It must not draw: composition lives in `figures`, drawing in `plot`.
 
 use axum::extract::rejection::QueryRejection;
-use axum::extract::{Path, Query, State};
+use axum::extract::{Query, State};
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 
@@ -18,6 +18,7 @@ use crate::synthesis::GridKey;
 use crate::wire::{self, SimulateRequest, WireError};
 
 use super::errors::ApiError;
+use super::extract::Path;
 use super::routes::{self, parse_body, JsonBody};
 use super::AppState;
 
