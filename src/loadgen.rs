@@ -8,7 +8,7 @@
 //! used by the server itself.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use clap::Args;
@@ -320,20 +320,27 @@ fn print_batch(label: &str, l: &Latencies, batch: usize) {
     );
 }
 
-/// Runs the whole scenario and prints a report on stdout.
-pub async fn run(args: LoadArgs) -> Result<(), String> {
-    let addr = args.addr;
-    let text = std::fs::read(&args.spec).map_err(|e| format!("cannot read {}: {e}", args.spec.display()))?;
-    let aut = Automaton::from_json(&text).map_err(|e| format!("{}: {e}", args.spec.display()))?;
-    let mode = match &args.mode {
-        Some(m) => m.clone(),
+/// The spec file's bytes, its automaton, and the mode the load queries: `mode`, or by default the
+/// source of the first transition (the first mode where there is none).
+pub(crate) fn load_scenario(spec: &Path, mode: Option<&str>) -> Result<(Vec<u8>, Automaton, String), String> {
+    let text = std::fs::read(spec).map_err(|e| format!("cannot read {}: {e}", spec.display()))?;
+    let aut = Automaton::from_json(&text).map_err(|e| format!("{}: {e}", spec.display()))?;
+    let mode = match mode {
+        Some(m) => m.to_string(),
         None => {
             aut.transitions.first().map(|t| aut.modes[t.from].name.clone()).unwrap_or_else(|| aut.modes[0].name.clone())
         }
     };
     if aut.mode_index(&mode).is_none() {
-        return Err(format!("the spec has no mode `{mode}`"));
+        return Err(format!("--mode {mode}: the spec has no such mode"));
     }
+    Ok((text, aut, mode))
+}
+
+/// Runs the whole scenario and prints a report on stdout.
+pub async fn run(args: LoadArgs) -> Result<(), String> {
+    let addr = args.addr;
+    let (text, aut, mode) = load_scenario(&args.spec, args.mode.as_deref())?;
     println!("hycbf bench-load: server {addr}, spec {} ({}), mode {mode}", args.spec.display(), aut.doc.name);
     println!("machine: {} cores, load average {}", crate::jobs::available_cores(), loadavg());
 

@@ -21,7 +21,6 @@ use serde::Serialize;
 use serde_json::{json, Value};
 
 use crate::loadgen::{loadavg, queries, Conn};
-use crate::spec::Automaton;
 
 const MIB: f64 = (1u64 << 20) as f64;
 
@@ -758,17 +757,7 @@ pub async fn run(args: SoakArgs) -> Result<(), String> {
     if args.seconds <= 0.0 || args.idle_seconds <= 0.0 || args.window_seconds <= 0.0 || args.sample_seconds <= 0.0 {
         return Err("--seconds, --idle-seconds, --window-seconds and --sample-seconds must be positive".into());
     }
-    let text = std::fs::read(&args.spec).map_err(|e| format!("cannot read {}: {e}", args.spec.display()))?;
-    let aut = Automaton::from_json(&text).map_err(|e| format!("{}: {e}", args.spec.display()))?;
-    let mode = match &args.mode {
-        Some(m) => m.clone(),
-        None => {
-            aut.transitions.first().map(|t| aut.modes[t.from].name.clone()).unwrap_or_else(|| aut.modes[0].name.clone())
-        }
-    };
-    if aut.mode_index(&mode).is_none() {
-        return Err(format!("--mode {mode}: the spec has no such mode"));
-    }
+    let (text, aut, mode) = crate::loadgen::load_scenario(&args.spec, args.mode.as_deref())?;
     let base: Value = serde_json::from_slice(&text).map_err(|e| e.to_string())?;
     let grid: Vec<u64> =
         aut.grid.shape().iter().map(|&n| ((n as f64 * args.job_scale).round() as u64).max(3)).collect();
