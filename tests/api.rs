@@ -1,202 +1,23 @@
-//! The HTTP service against a real server: bound to a random loopback port, on a temporary SQLite
-//! file, driven with reqwest. Small specs keep the syntheses fast in the test profile; jobs whose
-//! timing matters (gated, slow, panicking) use an injected synthesizer, chosen by spec name.
+//! The HTTP service against a real server (tests/common/inprocess.rs): bound to a random loopback
+//! port, on a temporary SQLite file, driven with reqwest. Small specs keep the syntheses fast in the
+//! test profile; jobs whose timing matters (gated, slow, panicking) use the injected synthesizer,
+//! chosen by spec name.
 
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::Arc;
+mod common;
+
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use hycbf::jobs::{JobConfig, Synthesizer};
-use hycbf::service::{self, ServiceConfig, ServiceError};
-use hycbf::synthesis::{synthesize, SynthesisError, SynthesisProgress};
+use hycbf::service;
 use hycbf::ValueGrid;
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
 
-const ACC: &str = include_str!("../api/examples/acc.json");
-
-/// The ACC example on a 16 x 21 x 21 grid with a 5 s horizon.
-fn small_acc(name: &str) -> Value {
-    let mut v: Value = serde_json::from_str(ACC).unwrap();
-    v["name"] = json!(name);
-    v["grid"]["points"] = json!([16, 21, 21]);
-    v["solver"]["horizon"] = json!(5);
-    v
-}
+use common::inprocess::{Server, TestSynth};
+use common::{err_code, small_acc};
 
 /// An edit that breaks a spec.
 type Edit = Box<dyn Fn(&mut Value)>;
-
-/// What the injected synthesizer does, by spec name prefix:
-/// `gate-` waits for `gate` then synthesises; `slow-` reports progress until cancelled;
-/// `panic-` panics; anything else synthesises at once. `calls` counts every run.
-#[derive(Clone, Default)]
-struct TestSynth {
-    gate: Arc<AtomicBool>,
-    calls: Arc<AtomicUsize>,
-}
-
-impl TestSynth {
-    fn synthesizer(&self) -> Synthesizer {
-        let me = self.clone();
-        Arc::new(move |aut, progress: &(dyn Fn(&SynthesisProgress) + Sync), cancel: &AtomicBool| {
-            me.calls.fetch_add(1, Ordering::SeqCst);
-            let wait_until = |done: &dyn Fn() -> bool| -> Result<(), SynthesisError> {
-                let mut step = 0;
-                while !done() {
-                    if cancel.load(Ordering::SeqCst) {
-                        return Err(SynthesisError::Cancelled);
-                    }
-                    step += 1;
-                    progress(&SynthesisProgress {
-                        fraction: (step as f64 / 1000.0).min(0.99),
-                        stage: "waiting".into(),
-                        step,
-                        residual: None,
-                    });
-                    std::thread::sleep(Duration::from_millis(10));
-                }
-                Ok(())
-            };
-            if aut.name.starts_with("panic-") {
-                panic!("deliberate test panic in {}", aut.name);
-            } else if aut.name.starts_with("gate-") {
-                wait_until(&|| me.gate.load(Ordering::SeqCst))?;
-            } else if aut.name.starts_with("slow-") {
-                wait_until(&|| false)?;
-            }
-            synthesize(aut, progress, cancel)
-        })
-    }
-}
-
-struct Server {
-    base: String,
-    client: reqwest::Client,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    handle: Option<tokio::task::JoinHandle<Result<(), ServiceError>>>,
-    db: PathBuf,
-    _dir: Option<tempfile::TempDir>,
-}
-
-fn test_config(db: &Path, synth: &TestSynth) -> ServiceConfig {
-    let mut c = ServiceConfig::new(db.to_path_buf());
-    c.jobs = JobConfig {
-        workers: 1,
-        solver_threads: 2,
-        solver_priority: hycbf::jobs::SolverPriority::Normal,
-        synthesizer: synth.synthesizer(),
-        heartbeat: Duration::from_millis(200),
-        stale_after: Duration::from_secs(2),
-        poll: Duration::from_millis(100),
-        max_attempts: 5,
-        max_job_time: None,
-    };
-    c.shutdown_grace = Duration::from_secs(5);
-    c
-}
-
-impl Server {
-    async fn start(synth: &TestSynth, configure: impl FnOnce(&mut ServiceConfig)) -> Server {
-        let dir = tempfile::tempdir().unwrap();
-        let db = dir.path().join("hycbf.db");
-        let mut s = Server::start_on(&db, synth, configure).await;
-        s._dir = Some(dir);
-        s
-    }
-
-    async fn start_on(db: &Path, synth: &TestSynth, configure: impl FnOnce(&mut ServiceConfig)) -> Server {
-        let mut config = test_config(db, synth);
-        configure(&mut config);
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let base = format!("http://{}", listener.local_addr().unwrap());
-        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        let handle = tokio::spawn(service::run(config, listener, async move {
-            let _ = rx.await;
-        }));
-        let client = reqwest::Client::new();
-        // Wait until the store is open and the router answers.
-        let started = Instant::now();
-        while client.get(format!("{base}/healthz")).send().await.map(|r| r.status() != 200).unwrap_or(true) {
-            assert!(started.elapsed() < Duration::from_secs(20), "the server did not come up");
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-        Server { base, client, stop: Some(tx), handle: Some(handle), db: db.to_path_buf(), _dir: None }
-    }
-
-    /// Shuts down gracefully and waits for `run` to return.
-    async fn shutdown(&mut self) {
-        if let Some(tx) = self.stop.take() {
-            let _ = tx.send(());
-        }
-        if let Some(h) = self.handle.take() {
-            h.await.unwrap().unwrap();
-        }
-    }
-
-    fn url(&self, path: &str) -> String {
-        format!("{}{path}", self.base)
-    }
-
-    async fn get(&self, path: &str) -> (u16, Value) {
-        let r = self.client.get(self.url(path)).send().await.unwrap();
-        let status = r.status().as_u16();
-        let body = r.bytes().await.unwrap();
-        (status, serde_json::from_slice(&body).unwrap_or(Value::Null))
-    }
-
-    async fn post(&self, path: &str, body: &Value) -> (u16, Value) {
-        let r = self.client.post(self.url(path)).json(body).send().await.unwrap();
-        let status = r.status().as_u16();
-        (status, r.json().await.unwrap_or(Value::Null))
-    }
-
-    async fn post_raw(&self, path: &str, content_type: Option<&str>, body: Vec<u8>) -> (u16, Value) {
-        let mut req = self.client.post(self.url(path)).body(body);
-        if let Some(ct) = content_type {
-            req = req.header("content-type", ct);
-        }
-        let r = req.send().await.unwrap();
-        let status = r.status().as_u16();
-        (status, r.json().await.unwrap_or(Value::Null))
-    }
-
-    async fn delete(&self, path: &str) -> (u16, Value) {
-        let r = self.client.delete(self.url(path)).send().await.unwrap();
-        let status = r.status().as_u16();
-        (status, r.json().await.unwrap_or(Value::Null))
-    }
-
-    /// Polls a job until its status is one of `until`.
-    async fn wait_job(&self, job_id: &str, until: &[&str]) -> Value {
-        let started = Instant::now();
-        loop {
-            let (s, job) = self.get(&format!("/v1/jobs/{job_id}")).await;
-            assert_eq!(s, 200, "{job}");
-            if until.contains(&job["status"].as_str().unwrap()) {
-                return job;
-            }
-            assert!(started.elapsed() < Duration::from_secs(120), "job {job_id} stuck: {job}");
-            tokio::time::sleep(Duration::from_millis(25)).await;
-        }
-    }
-
-    /// POSTs a spec and waits for its job to succeed; returns (automaton id, job id).
-    async fn synthesised(&self, spec: &Value) -> (String, String) {
-        let (s, sub) = self.post("/v1/automata", spec).await;
-        assert!(s == 202 || s == 200, "{s} {sub}");
-        let id = sub["id"].as_str().unwrap().to_string();
-        let job = sub["job_id"].as_str().unwrap().to_string();
-        let done = self.wait_job(&job, &["succeeded", "failed", "cancelled"]).await;
-        assert_eq!(done["status"], "succeeded", "{done}");
-        (id, job)
-    }
-}
-
-fn err_code(v: &Value) -> &str {
-    v["error"]["code"].as_str().unwrap_or("")
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn post_poll_download_filter_and_simulate() {

@@ -1,43 +1,21 @@
 //! The command line through the built binary: exit codes, messages, and the store it shares
 //! with the service (synth stores what a POST would; export writes loadable grids).
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use hycbf::ValueGrid;
 use serde_json::{json, Value};
 
-const BIN: &str = env!("CARGO_BIN_EXE_hycbf");
+use common::{hycbf, small_acc, text, write_json};
 
 fn example(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("api/examples").join(name)
 }
 
-fn hycbf(db: &Path, args: &[&str]) -> Output {
-    Command::new(BIN).args(args).env("HYCBF_DB", db).env_remove("HYCBF_LOG").output().expect("the binary runs")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
-
-/// The ACC example on a 16 x 21 x 21 grid with a 5 s horizon.
-fn small_acc(name: &str) -> Value {
-    let mut v: Value = serde_json::from_str(&std::fs::read_to_string(example("acc.json")).unwrap()).unwrap();
-    v["name"] = json!(name);
-    v["grid"]["points"] = json!([16, 21, 21]);
-    v["solver"]["horizon"] = json!(5);
-    v
-}
-
 /// An edit that breaks a spec.
 type Edit = Box<dyn Fn(&mut Value)>;
-
-fn write_json(dir: &Path, name: &str, v: &Value) -> PathBuf {
-    let p = dir.join(name);
-    std::fs::write(&p, serde_json::to_string_pretty(v).unwrap()).unwrap();
-    p
-}
 
 #[test]
 fn validate_summarises_the_examples() {

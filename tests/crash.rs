@@ -475,6 +475,18 @@ async fn sigkill_during_posts_loses_no_acknowledged_job() {
     );
 }
 
+/// A second connection to `db` that holds SQLite's write lock (`BEGIN IMMEDIATE`) until the
+/// caller commits or rolls back on it.
+async fn write_locked(db: &Path) -> sqlx::sqlite::SqliteConnection {
+    use sqlx::Connection;
+    let mut locker =
+        sqlx::sqlite::SqliteConnection::connect_with(&sqlx::sqlite::SqliteConnectOptions::new().filename(db))
+            .await
+            .unwrap();
+    sqlx::query("BEGIN IMMEDIATE").execute(&mut locker).await.unwrap();
+    locker
+}
+
 /// A second connection holds the write lock (BEGIN IMMEDIATE) far longer than the busy timeout
 /// while a job finishes: the result write waits with back-off and succeeds once it is released.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -498,11 +510,7 @@ async fn a_write_lock_held_past_the_busy_timeout_delays_a_job_but_does_not_fail_
         let store = Store::open_with(&db, opts(0)).await.unwrap();
         let job = store.submit(&aut.doc).await.unwrap().job().clone();
         let claimed = store.claim_job(&job.id).await.unwrap().unwrap();
-        let mut locker =
-            sqlx::sqlite::SqliteConnection::connect_with(&sqlx::sqlite::SqliteConnectOptions::new().filename(&db))
-                .await
-                .unwrap();
-        sqlx::query("BEGIN IMMEDIATE").execute(&mut locker).await.unwrap();
+        let mut locker = write_locked(&db).await;
         let synth = jobs::default_synthesizer();
         let r =
             jobs::execute(&store, &claimed, CancelToken::new(), &synth, None, Duration::from_millis(50), None).await;
@@ -520,11 +528,7 @@ async fn a_write_lock_held_past_the_busy_timeout_delays_a_job_but_does_not_fail_
     let store = Store::open_with(&db, opts(8)).await.unwrap();
     let job = store.submit(&aut.doc).await.unwrap().job().clone();
     let claimed = store.claim_job(&job.id).await.unwrap().unwrap();
-    let mut locker =
-        sqlx::sqlite::SqliteConnection::connect_with(&sqlx::sqlite::SqliteConnectOptions::new().filename(&db))
-            .await
-            .unwrap();
-    sqlx::query("BEGIN IMMEDIATE").execute(&mut locker).await.unwrap();
+    let mut locker = write_locked(&db).await;
     let locked = Instant::now();
     let run = {
         let store = store.clone();

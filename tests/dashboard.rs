@@ -3,42 +3,16 @@
 //! `If-None-Match` gives 304, unknown names are 404 `not_found`, and the page refers only to files
 //! the server has (nothing from another host). The page itself runs in tests/browser.
 
-use std::time::{Duration, Instant};
+mod common;
 
-use hycbf::service::{self, dashboard, ServiceConfig};
+use hycbf::jobs::JobConfig;
+use hycbf::service::dashboard;
 
-struct Server {
-    base: String,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    handle: tokio::task::JoinHandle<Result<(), service::ServiceError>>,
-    _dir: tempfile::TempDir,
-}
+use common::inprocess::{Server, TestSynth};
 
+/// The shared in-process server with the service's default job settings but one worker.
 async fn start() -> Server {
-    let dir = tempfile::tempdir().unwrap();
-    let mut config = ServiceConfig::new(dir.path().join("hycbf.db"));
-    config.jobs.workers = 1;
-    config.shutdown_grace = Duration::from_secs(5);
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let base = format!("http://{}", listener.local_addr().unwrap());
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let handle = tokio::spawn(service::run(config, listener, async move {
-        let _ = rx.await;
-    }));
-    let client = reqwest::Client::new();
-    let started = Instant::now();
-    while client.get(format!("{base}/healthz")).send().await.map(|r| r.status() != 200).unwrap_or(true) {
-        assert!(started.elapsed() < Duration::from_secs(20), "the server did not come up");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    Server { base, stop: Some(tx), handle, _dir: dir }
-}
-
-impl Server {
-    async fn stop(mut self) {
-        let _ = self.stop.take().unwrap().send(());
-        self.handle.await.unwrap().unwrap();
-    }
+    Server::start(&TestSynth::default(), |c| c.jobs = JobConfig { workers: 1, ..JobConfig::default() }).await
 }
 
 fn expected_type(name: &str) -> &'static str {
@@ -54,7 +28,7 @@ fn expected_type(name: &str) -> &'static str {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_asset_is_served_with_its_type_and_a_validator() {
-    let srv = start().await;
+    let mut srv = start().await;
     let client = reqwest::Client::new();
 
     let index = client.get(format!("{}/", srv.base)).send().await.unwrap();
@@ -103,5 +77,5 @@ async fn every_asset_is_served_with_its_type_and_a_validator() {
         let body: serde_json::Value = r.json().await.unwrap();
         assert_eq!(body["error"]["code"], "not_found");
     }
-    srv.stop().await;
+    srv.shutdown().await;
 }

@@ -2,143 +2,19 @@
 //! SQLite file, driven with reqwest), and `hycbf plot` / `hycbf simulate --format svg` through the
 //! built binary. The ACC example on a 16 x 21 x 21 grid keeps the syntheses fast.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::{Duration, Instant};
+mod common;
 
-use hycbf::jobs::{JobConfig, Synthesizer};
-use hycbf::service::{self, ServiceConfig, ServiceError};
-use hycbf::synthesis::{synthesize, SynthesisError, SynthesisProgress};
+use std::sync::atomic::Ordering;
+
 use serde_json::{json, Value};
 
-const ACC: &str = include_str!("../api/examples/acc.json");
-const BIN: &str = env!("CARGO_BIN_EXE_hycbf");
-
-/// The ACC example on a 16 x 21 x 21 grid (d in [0, 100] every 5 m) with a 5 s horizon.
-fn small_acc(name: &str) -> Value {
-    let mut v: Value = serde_json::from_str(ACC).unwrap();
-    v["name"] = json!(name);
-    v["grid"]["points"] = json!([16, 21, 21]);
-    v["solver"]["horizon"] = json!(5);
-    v
-}
+use common::inprocess::{Server, TestSynth};
+use common::{hycbf, small_acc, text, write_json};
 
 /// A run from dry road onto the ice at p = 100 m.
 fn crossing() -> Value {
     json!({"mode": "dry", "state": [0.0, 22.0, 85.0], "controller": "switch_aware",
            "nominal": ["m*(30 - v)"], "dt": 0.05, "t_end": 20.0, "stop": "p - 130"})
-}
-
-/// Synthesises at once, except specs named `gate-...`, which wait until `gate` opens.
-fn gated(gate: Arc<AtomicBool>) -> Synthesizer {
-    Arc::new(move |aut, progress: &(dyn Fn(&SynthesisProgress) + Sync), cancel: &AtomicBool| {
-        while aut.name.starts_with("gate-") && !gate.load(Ordering::SeqCst) {
-            if cancel.load(Ordering::SeqCst) {
-                return Err(SynthesisError::Cancelled);
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        synthesize(aut, progress, cancel)
-    })
-}
-
-struct Server {
-    base: String,
-    client: reqwest::Client,
-    stop: Option<tokio::sync::oneshot::Sender<()>>,
-    handle: Option<tokio::task::JoinHandle<Result<(), ServiceError>>>,
-    _dir: tempfile::TempDir,
-}
-
-impl Server {
-    async fn start(gate: Arc<AtomicBool>) -> Server {
-        let dir = tempfile::tempdir().unwrap();
-        let mut config = ServiceConfig::new(dir.path().join("hycbf.db"));
-        config.jobs = JobConfig {
-            workers: 1,
-            solver_threads: 2,
-            solver_priority: hycbf::jobs::SolverPriority::Normal,
-            synthesizer: gated(gate),
-            heartbeat: Duration::from_millis(200),
-            stale_after: Duration::from_secs(2),
-            poll: Duration::from_millis(100),
-            max_attempts: 5,
-            max_job_time: None,
-        };
-        config.shutdown_grace = Duration::from_secs(5);
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let base = format!("http://{}", listener.local_addr().unwrap());
-        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        let handle = tokio::spawn(service::run(config, listener, async move {
-            let _ = rx.await;
-        }));
-        let client = reqwest::Client::new();
-        let started = Instant::now();
-        while client.get(format!("{base}/healthz")).send().await.map(|r| r.status() != 200).unwrap_or(true) {
-            assert!(started.elapsed() < Duration::from_secs(20), "the server did not come up");
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-        Server { base, client, stop: Some(tx), handle: Some(handle), _dir: dir }
-    }
-
-    async fn shutdown(&mut self) {
-        if let Some(tx) = self.stop.take() {
-            let _ = tx.send(());
-        }
-        if let Some(h) = self.handle.take() {
-            h.await.unwrap().unwrap();
-        }
-    }
-
-    fn url(&self, path: &str) -> String {
-        format!("{}{path}", self.base)
-    }
-
-    /// GET: status, content type and body text.
-    async fn get(&self, path: &str) -> (u16, String, String) {
-        let r = self.client.get(self.url(path)).send().await.unwrap();
-        let status = r.status().as_u16();
-        let ct = r.headers().get("content-type").map(|v| v.to_str().unwrap().to_string()).unwrap_or_default();
-        (status, ct, r.text().await.unwrap())
-    }
-
-    async fn post(&self, path: &str, body: &Value) -> (u16, String, String) {
-        let r = self.client.post(self.url(path)).json(body).send().await.unwrap();
-        let status = r.status().as_u16();
-        let ct = r.headers().get("content-type").map(|v| v.to_str().unwrap().to_string()).unwrap_or_default();
-        (status, ct, r.text().await.unwrap())
-    }
-
-    /// POSTs a spec; returns (automaton id, job id).
-    async fn submit(&self, spec: &Value) -> (String, String) {
-        let (s, _, body) = self.post("/v1/automata", spec).await;
-        assert!(s == 202 || s == 200, "{s} {body}");
-        let sub: Value = serde_json::from_str(&body).unwrap();
-        (sub["id"].as_str().unwrap().to_string(), sub["job_id"].as_str().unwrap().to_string())
-    }
-
-    async fn wait_succeeded(&self, job: &str) {
-        let started = Instant::now();
-        loop {
-            let (_, _, body) = self.get(&format!("/v1/jobs/{job}")).await;
-            let j: Value = serde_json::from_str(&body).unwrap();
-            match j["status"].as_str().unwrap() {
-                "succeeded" => return,
-                "failed" | "cancelled" => panic!("job {job} ended: {j}"),
-                _ => {}
-            }
-            assert!(started.elapsed() < Duration::from_secs(120), "job {job} stuck: {j}");
-            tokio::time::sleep(Duration::from_millis(25)).await;
-        }
-    }
-
-    async fn synthesised(&self, spec: &Value) -> String {
-        let (id, job) = self.submit(spec).await;
-        self.wait_succeeded(&job).await;
-        id
-    }
 }
 
 /// Checks that `svg` is one well-formed SVG element: it opens with `<svg`, closes with `</svg>`,
@@ -184,11 +60,11 @@ fn error_of(body: &str) -> (String, Option<String>) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn plot_svg_draws_the_grids_asked_for_at_snapped_values() {
-    let mut srv = Server::start(Arc::default()).await;
-    let id = srv.synthesised(&small_acc("plots-acc")).await;
+    let mut srv = Server::start(&TestSynth::default(), |_| {}).await;
+    let (id, _) = srv.synthesised(&small_acc("plots-acc")).await;
 
     // Defaults: every mode's safe set, p against v, d at the middle of its range.
-    let (s, ct, svg) = srv.get(&format!("/v1/automata/{id}/plot.svg")).await;
+    let (s, ct, svg) = srv.get_text(&format!("/v1/automata/{id}/plot.svg")).await;
     assert_eq!(s, 200, "{svg}");
     assert_eq!(ct, "image/svg+xml");
     assert_well_formed(&svg);
@@ -202,7 +78,7 @@ async fn plot_svg_draws_the_grids_asked_for_at_snapped_values() {
 
     // Explicit grids, including a transition's, another plane, a value between two nodes.
     let q = "grids=dry.initial,dry.local,dry.safe,dry-ice.unsafe_switching&x=v&y=d&at=p=97&width=1000&height=700";
-    let (s, _, svg) = srv.get(&format!("/v1/automata/{id}/plot.svg?{q}")).await;
+    let (s, _, svg) = srv.get_text(&format!("/v1/automata/{id}/plot.svg?{q}")).await;
     assert_eq!(s, 200, "{svg}");
     assert_well_formed(&svg);
     assert!(svg.contains("width=\"1000\"") && svg.contains("height=\"700\""));
@@ -214,14 +90,14 @@ async fn plot_svg_draws_the_grids_asked_for_at_snapped_values() {
     assert!(!has_text(&svg, "ice.safe"));
 
     // A value on a node is reported as it is; states may be named by index.
-    let (s, _, svg) = srv.get(&format!("/v1/automata/{id}/plot.svg?x=0&y=2&at=v=25")).await;
+    let (s, _, svg) = srv.get_text(&format!("/v1/automata/{id}/plot.svg?x=0&y=2&at=v=25")).await;
     assert_eq!(s, 200, "{svg}");
     assert!(has_text(&svg, "v = 25") && !has_text(&svg, "nearest"), "{:?}", texts(&svg));
     assert!(has_text(&svg, "d [m]"));
     // d = 52 lies between the nodes 50 and 55.
-    let (_, _, svg) = srv.get(&format!("/v1/automata/{id}/plot.svg?at=d=52")).await;
+    let (_, _, svg) = srv.get_text(&format!("/v1/automata/{id}/plot.svg?at=d=52")).await;
     assert!(has_text(&svg, "d = 50 (the node nearest 52)"), "{:?}", texts(&svg));
-    let (_, _, svg) = srv.get(&format!("/v1/automata/{id}/plot.svg?at=d%3D53.5")).await;
+    let (_, _, svg) = srv.get_text(&format!("/v1/automata/{id}/plot.svg?at=d%3D53.5")).await;
     assert!(has_text(&svg, "d = 55 (the node nearest 53.5)"), "{:?}", texts(&svg));
 
     // Every bad parameter is a 422 naming it.
@@ -250,45 +126,46 @@ async fn plot_svg_draws_the_grids_asked_for_at_snapped_values() {
         ("colour=red", "colour"),
     ];
     for (query, path) in cases {
-        let (s, ct, body) = srv.get(&format!("/v1/automata/{id}/plot.svg?{query}")).await;
+        let (s, ct, body) = srv.get_text(&format!("/v1/automata/{id}/plot.svg?{query}")).await;
         assert_eq!(s, 422, "{query}: {body}");
         assert_eq!(ct, "application/json");
         let (code, p) = error_of(&body);
         assert_eq!(code, "invalid_query", "{query}: {body}");
         assert_eq!(p.as_deref(), Some(path), "{query}: {body}");
     }
-    let (_, _, body) = srv.get(&format!("/v1/automata/{id}/plot.svg?grids=dry.nope")).await;
+    let (_, _, body) = srv.get_text(&format!("/v1/automata/{id}/plot.svg?grids=dry.nope")).await;
     assert!(body.contains("initial, local, safe"), "the message lists what exists: {body}");
-    let (s, _, _) = srv.get("/v1/automata/nothing/plot.svg").await;
+    let (s, _, _) = srv.get_text("/v1/automata/nothing/plot.svg").await;
     assert_eq!(s, 404);
     srv.shutdown().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn plots_and_figures_are_not_ready_before_the_synthesis_succeeds() {
-    let gate = Arc::new(AtomicBool::new(false));
-    let mut srv = Server::start(gate.clone()).await;
+    let synth = TestSynth::default();
+    let mut srv = Server::start(&synth, |_| {}).await;
     let (id, job) = srv.submit(&small_acc("gate-plots")).await;
-    let (s, _, body) = srv.get(&format!("/v1/automata/{id}/plot.svg")).await;
+    let (s, _, body) = srv.get_text(&format!("/v1/automata/{id}/plot.svg")).await;
     assert_eq!((s, error_of(&body).0.as_str()), (409, "not_ready"), "{body}");
-    let (s, _, body) = srv.post(&format!("/v1/automata/{id}/simulate?format=svg"), &crossing()).await;
+    let (s, _, body) = srv.post_text(&format!("/v1/automata/{id}/simulate?format=svg"), &crossing()).await;
     assert_eq!((s, error_of(&body).0.as_str()), (409, "not_ready"), "{body}");
-    gate.store(true, Ordering::SeqCst);
-    srv.wait_succeeded(&job).await;
-    let (s, _, _) = srv.get(&format!("/v1/automata/{id}/plot.svg")).await;
+    synth.gate.store(true, Ordering::SeqCst);
+    let done = srv.wait_job(&job, &["succeeded", "failed", "cancelled"]).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let (s, _, _) = srv.get_text(&format!("/v1/automata/{id}/plot.svg")).await;
     assert_eq!(s, 200);
     srv.shutdown().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn simulate_as_svg_draws_the_run_over_the_safe_sets_and_json_is_unchanged() {
-    let mut srv = Server::start(Arc::default()).await;
-    let id = srv.synthesised(&small_acc("plots-sim")).await;
+    let mut srv = Server::start(&TestSynth::default(), |_| {}).await;
+    let (id, _) = srv.synthesised(&small_acc("plots-sim")).await;
     let path = format!("/v1/automata/{id}/simulate");
 
-    let (s, ct, json_default) = srv.post(&path, &crossing()).await;
+    let (s, ct, json_default) = srv.post_text(&path, &crossing()).await;
     assert_eq!((s, ct.as_str()), (200, "application/json"), "{json_default}");
-    let (s, _, json_explicit) = srv.post(&format!("{path}?format=json"), &crossing()).await;
+    let (s, _, json_explicit) = srv.post_text(&format!("{path}?format=json"), &crossing()).await;
     assert_eq!(s, 200);
     assert_eq!(json_default, json_explicit, "format=json is the default answer");
     let out: Value = serde_json::from_str(&json_default).unwrap();
@@ -302,7 +179,7 @@ async fn simulate_as_svg_draws_the_run_over_the_safe_sets_and_json_is_unchanged(
     assert_eq!(out["switches"].as_array().unwrap().len(), 1, "{}", out["switches"]);
     let t_switch = out["switches"][0]["t"].as_f64().unwrap();
 
-    let (s, ct, svg) = srv.post(&format!("{path}?format=svg"), &crossing()).await;
+    let (s, ct, svg) = srv.post_text(&format!("{path}?format=svg"), &crossing()).await;
     assert_eq!(s, 200, "{svg}");
     assert_eq!(ct, "image/svg+xml");
     assert_well_formed(&svg);
@@ -331,10 +208,10 @@ async fn simulate_as_svg_draws_the_run_over_the_safe_sets_and_json_is_unchanged(
     // A start between nodes: the slice says where it cut. Another plane cuts at v = 22, a node.
     let mut run = crossing();
     run["state"] = json!([0.0, 22.0, 83.0]);
-    let (s, _, svg) = srv.post(&format!("{path}?format=svg"), &run).await;
+    let (s, _, svg) = srv.post_text(&format!("{path}?format=svg"), &run).await;
     assert_eq!(s, 200, "{svg}");
     assert!(has_text(&svg, "sets sliced at d = 85 (the node nearest the initial 83)"), "{:?}", texts(&svg));
-    let (s, _, svg) = srv.post(&format!("{path}?format=svg&x=p&y=d&width=800&height=900"), &run).await;
+    let (s, _, svg) = srv.post_text(&format!("{path}?format=svg&x=p&y=d&width=800&height=900"), &run).await;
     assert_eq!(s, 200, "{svg}");
     assert!(svg.contains("width=\"800\"") && svg.contains("height=\"900\""));
     assert!(has_text(&svg, "p–d plane") && has_text(&svg, "d [m]"), "{:?}", texts(&svg));
@@ -350,29 +227,15 @@ async fn simulate_as_svg_draws_the_run_over_the_safe_sets_and_json_is_unchanged(
         ("x=p", "x"),
         ("format=svg&grids=dry.safe", "grids"),
     ] {
-        let (s, _, body) = srv.post(&format!("{path}?{query}"), &crossing()).await;
+        let (s, _, body) = srv.post_text(&format!("{path}?{query}"), &crossing()).await;
         assert_eq!(s, 422, "{query}: {body}");
         assert_eq!(error_of(&body), ("invalid_query".to_string(), Some(param.to_string())), "{query}: {body}");
     }
     let mut bad = crossing();
     bad["mode"] = json!("snow");
-    let (s, _, body) = srv.post(&format!("{path}?format=svg"), &bad).await;
+    let (s, _, body) = srv.post_text(&format!("{path}?format=svg"), &bad).await;
     assert_eq!((s, error_of(&body)), (422, ("unknown_mode".to_string(), Some("/mode".to_string()))), "{body}");
     srv.shutdown().await;
-}
-
-fn hycbf(db: &Path, args: &[&str]) -> Output {
-    Command::new(BIN).args(args).env("HYCBF_DB", db).env_remove("HYCBF_LOG").output().expect("the binary runs")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
-
-fn write_json(dir: &Path, name: &str, v: &Value) -> PathBuf {
-    let p = dir.join(name);
-    std::fs::write(&p, serde_json::to_string_pretty(v).unwrap()).unwrap();
-    p
 }
 
 #[test]

@@ -1,13 +1,15 @@
 //! A real `hycbf serve` process for tests: the built binary on a random port and a temporary
 //! SQLite file, its stderr captured, killed when dropped. Tests that need the process itself
 //! (its exit code, its log, its memory) use this; the rest use the in-process server of
-//! tests/api.rs.
+//! [`inprocess`]. Also the built binary as a one-shot command ([`hycbf`]) for the CLI tests.
 
 #![allow(dead_code)]
 
+pub mod inprocess;
+
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -23,6 +25,23 @@ pub fn small_acc(name: &str) -> Value {
     v["grid"]["points"] = json!([16, 21, 21]);
     v["solver"]["horizon"] = json!(5);
     v
+}
+
+/// Runs `hycbf ARGS` with `HYCBF_DB=db` (and no `HYCBF_LOG`) to completion.
+pub fn hycbf(db: &Path, args: &[&str]) -> Output {
+    Command::new(BIN).args(args).env("HYCBF_DB", db).env_remove("HYCBF_LOG").output().expect("the binary runs")
+}
+
+/// Output bytes as text (invalid UTF-8 replaced).
+pub fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// Writes `v` pretty-printed to `dir/name`; returns the path.
+pub fn write_json(dir: &Path, name: &str, v: &Value) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, serde_json::to_string_pretty(v).unwrap()).unwrap();
+    p
 }
 
 /// A `hycbf serve` child process.
