@@ -32,6 +32,9 @@ pub mod cli;
 pub mod demo;
 pub mod expr;
 pub mod filter;
+/// Fuzz entry points shared by `fuzz/` and `tests/fuzz_corpus.rs` (not part of the API).
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod grid;
 pub mod jobs;
 pub mod levelset;

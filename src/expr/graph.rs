@@ -252,10 +252,14 @@ pub(crate) fn derivative(nodes: &[Node], var: u32) -> Vec<Node> {
     for &node in nodes {
         let renumbered = node.map(|op| old[op as usize]);
         let this = g.rebuild(renumbered);
+        // A node none of whose operands depends on the variable has derivative 0, whatever its
+        // local slope: without this, `x/0` folded `0/0` into a NaN derivative with respect to `y`.
+        let constant = node.operands().all(|op| g.is(d[op as usize], 0.0));
         let dn = |i: Id| d[i as usize];
         let id = match node {
-            Node::Const(_) => zero,
             Node::Var(i) if i == var => one,
+            _ if constant => zero,
+            Node::Const(_) => zero,
             Node::Var(_) => zero,
             Node::Neg(a) => g.neg(dn(a)),
             Node::Add(a, b) => g.add(dn(a), dn(b)),

@@ -38,8 +38,9 @@ pub(crate) struct Coef {
 }
 
 impl Coef {
-    /// Compresses a full C-order array on a grid of `shape`.
-    fn compress(shape: &[usize], full: &[f32]) -> Coef {
+    /// Compresses a full C-order array on a grid of `shape`; with `along_last` it keeps every value
+    /// along the last axis even where they are all the same.
+    fn compress(shape: &[usize], full: &[f32], along_last: bool) -> Coef {
         let n = shape.len();
         let mut full_strides = [0usize; MAX_AXES];
         let mut s = 1;
@@ -50,7 +51,8 @@ impl Coef {
         let varies: Vec<bool> = (0..n)
             .map(|k| {
                 let (stride, size) = (full_strides[k], shape[k]);
-                full.par_iter().enumerate().any(|(p, &v)| (p / stride) % size > 0 && v != full[p - stride])
+                (along_last && k == n - 1)
+                    || full.par_iter().enumerate().any(|(p, &v)| (p / stride) % size > 0 && v != full[p - stride])
             })
             .collect();
         let mut strides = [0usize; MAX_AXES];
@@ -289,16 +291,26 @@ impl Hamiltonian {
             .iter()
             .zip(full)
             .map(|((i, own, shared), arrays)| {
-                let mut coefs = arrays.iter().map(|a| Coef::compress(shape, a));
+                let mut coefs: Vec<Coef> = arrays.iter().map(|a| Coef::compress(shape, a, false)).collect();
+                let line_constant = coefs.iter().all(|c| !c.along_last);
+                // The stepper reads plus, minus and the owned column either all as line constants
+                // or all per point, so where one of this axis's coefficients varies along the last
+                // axis the other two keep every value (a constant `g` with a varying `f` did index
+                // past a one-value line). Shared columns are read per column.
+                let per_line = 2 + own.iter().count();
+                if !line_constant {
+                    for (c, a) in coefs.iter_mut().zip(&arrays).take(per_line) {
+                        if !c.along_last {
+                            *c = Coef::compress(shape, a, true);
+                        }
+                    }
+                }
+                let mut coefs = coefs.into_iter();
                 let plus = coefs.next().expect("plus");
                 let minus = coefs.next().expect("minus");
                 let own = own.map(|j| (coefs.next().expect("own"), u_min[j] as f32, u_max[j] as f32));
                 let shared: Vec<(usize, Coef)> =
                     shared.iter().map(|&j| (slot_of[j], coefs.next().expect("shared"))).collect();
-                let line_constant = !plus.along_last
-                    && !minus.along_last
-                    && own.as_ref().is_none_or(|c| !c.0.along_last)
-                    && shared.iter().all(|c| !c.1.along_last);
                 AxisTerms { axis: *i, plus, minus, own, shared, line_constant }
             })
             .collect();
