@@ -135,6 +135,10 @@ pub fn filter_error(e: &FilterError, prefix: &str) -> WireError {
         FilterError::NonFinite { what, index } => {
             WireError::new("non_finite", e.to_string(), at(&format!("/{what}/{index}")))
         }
+        FilterError::TooLarge { what, index } => {
+            WireError::new("invalid_request", e.to_string(), at(&format!("/{what}/{index}")))
+        }
+        FilterError::Unrepresentable { .. } => WireError::new("non_finite", e.to_string(), at("/state")),
         FilterError::OutsideGrid(_) => WireError::new("outside_grid", e.to_string(), at("/state")),
         FilterError::NoGlobalCbf => WireError::new("no_global_cbf", e.to_string(), at("/cbf")),
         FilterError::TooManyConstraints(_) => WireError::new("too_many_constraints", e.to_string(), at("/next")),

@@ -63,13 +63,18 @@ fn replay(target: &str, run: fn(&[u8]) -> String) {
     let reg_dir = dir(&["regressions", target]);
     let regressions = inputs(&reg_dir);
     let mut want = expected(&reg_dir);
+    let mut wrong = Vec::new();
     for file in &regressions {
         let name = file.file_name().and_then(|n| n.to_str()).expect("a UTF-8 file name").to_string();
         let data = fs::read(file).expect("a readable regression file");
         let outcome = run(&data);
-        let expected = want.remove(&name).unwrap_or_else(|| panic!("fuzz/regressions/{target}/{name} is not in EXPECTED"));
-        assert_eq!(outcome, expected, "fuzz/regressions/{target}/{name}");
+        let expected =
+            want.remove(&name).unwrap_or_else(|| panic!("fuzz/regressions/{target}/{name} is not in EXPECTED"));
+        if outcome != expected {
+            wrong.push(format!("{name}: {outcome} (EXPECTED says {expected})"));
+        }
     }
+    assert!(wrong.is_empty(), "fuzz/regressions/{target} gets other outcomes:\n{}", wrong.join("\n"));
     assert!(want.is_empty(), "EXPECTED of {target} lists missing files: {:?}", want.keys());
     eprintln!("{target}: replayed {} regression files", regressions.len());
 }

@@ -73,6 +73,12 @@ pub enum FilterError {
     NoGlobalCbf,
     #[error("too many constraints in one query ({0}, at most {MAX_CONSTRAINTS})")]
     TooManyConstraints(usize),
+    #[error("`{what}[{index}]` is larger than {max:e} in magnitude", max = qp::MAX_MAGNITUDE)]
+    TooLarge { what: &'static str, index: usize },
+    /// The CBF or the dynamics at the state give a constraint the QP cannot represent (an infinite
+    /// or NaN value, or one beyond `qp::MAX_MAGNITUDE`), typically far outside the grid.
+    #[error("the constraint of `{cbf}` is not a finite number at this state ({detail})")]
+    Unrepresentable { cbf: String, detail: String },
     #[error("the QP solver failed: {0}")]
     Solver(String),
 }
@@ -288,6 +294,9 @@ impl SafetyFilter {
         if let Some(i) = query.u_nom.iter().position(|v| !v.is_finite()) {
             return Err(FilterError::NonFinite { what: "u_nom", index: i });
         }
+        if let Some(i) = query.u_nom.iter().position(|v| v.abs() > qp::MAX_MAGNITUDE) {
+            return Err(FilterError::TooLarge { what: "u_nom", index: i });
+        }
         if m > MAX_CONTROLS {
             return Err(FilterError::Dimension { what: "controls", expected: MAX_CONTROLS, found: m });
         }
@@ -337,6 +346,13 @@ impl SafetyFilter {
                 a[r * m + j] = lg[j];
             }
             b[r] = -(lf + mode.alpha * (h - nb.delta));
+            let representable = |v: f64| v.is_finite() && v.abs() <= qp::MAX_MAGNITUDE;
+            if !representable(b[r]) || !a[r * m..(r + 1) * m].iter().all(|&v| representable(v)) {
+                return Err(FilterError::Unrepresentable {
+                    cbf: nb.name.clone(),
+                    detail: format!("h = {h}, lf_h = {lf}, lg_h = {:?}", &lg[..m]),
+                });
+            }
             out.constraints.push(ConstraintReport { barrier: bi, h, lf_h: lf, lg_h: lg, slack: 0.0, delta: nb.delta });
         }
         out.u.resize(m, 0.0);
