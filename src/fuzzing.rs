@@ -53,9 +53,10 @@ pub fn spec(data: &[u8]) -> String {
             assert!(e.path.starts_with('/'), "the path {:?} is not a JSON pointer", e.path);
             if e.kind != SpecErrorKind::MalformedJson {
                 if let Ok(input) = serde_json::from_slice::<Value>(data) {
+                    // A `Value` keeps the last of duplicate keys, the spec parser meets the first.
                     let pointer = if e.path == "/" { "" } else { e.path.as_str() };
                     assert!(
-                        input.pointer(pointer).is_some(),
+                        input.pointer(pointer).is_some() || has_duplicate_keys(data),
                         "the error path {} does not exist in the input: {e:?}",
                         e.path
                     );
@@ -64,6 +65,56 @@ pub fn spec(data: &[u8]) -> String {
             kind_name(e.kind)
         }
     }
+}
+
+/// Whether some JSON object in `data` has a key twice.
+fn has_duplicate_keys(data: &[u8]) -> bool {
+    struct Unique;
+    impl<'de> serde::Deserialize<'de> for Unique {
+        fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Unique, D::Error> {
+            d.deserialize_any(UniqueVisitor)
+        }
+    }
+    struct UniqueVisitor;
+    impl<'de> serde::de::Visitor<'de> for UniqueVisitor {
+        type Value = Unique;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("any JSON value")
+        }
+        fn visit_bool<E>(self, _: bool) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+        fn visit_i64<E>(self, _: i64) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+        fn visit_u64<E>(self, _: u64) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+        fn visit_f64<E>(self, _: f64) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+        fn visit_str<E>(self, _: &str) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+        fn visit_unit<E>(self) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+        fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Unique, A::Error> {
+            while seq.next_element::<Unique>()?.is_some() {}
+            Ok(Unique)
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Unique, A::Error> {
+            let mut keys = std::collections::HashSet::new();
+            while let Some(key) = map.next_key::<String>()? {
+                map.next_value::<Unique>()?;
+                if !keys.insert(key) {
+                    return Err(serde::de::Error::custom("a duplicate key"));
+                }
+            }
+            Ok(Unique)
+        }
+    }
+    serde_json::from_slice::<Unique>(data).is_err()
 }
 
 fn kind_name(kind: SpecErrorKind) -> String {
@@ -142,11 +193,11 @@ const PARAMS: [(&str, f64); 12] = [
 const POINTS: [[f64; 9]; 7] = [
     [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0],
-    [50.0, 25.0, 60.0, 5.0, -5.0, 1.5707963267948966, -1.0, 2.0, 0.25],
+    [50.0, 25.0, 60.0, 5.0, -5.0, std::f64::consts::FRAC_PI_2, -1.0, 2.0, 0.25],
     [-1.0, -0.5, 2.0, -3.0, 0.5, -3.0, 1e-300, -0.0, 7.0],
     [1e10, -1e10, 1e-10, 1e300, -1e300, 100.0, 3.0, -2.0, 0.5],
     [-20.0, 10.0, 0.0, 8.0, 5.0, 0.0, -7.5, 1e6, -1e-6],
-    [120.0, 40.0, 100.0, 0.5, 10.0, -0.7853981633974483, 0.0, 4.0, -3.0],
+    [120.0, 40.0, 100.0, 0.5, 10.0, -std::f64::consts::FRAC_PI_4, 0.0, 4.0, -3.0],
 ];
 
 fn same(a: f64, b: f64) -> bool {
