@@ -91,6 +91,7 @@ fn test_config(db: &Path, synth: &TestSynth) -> ServiceConfig {
         stale_after: Duration::from_secs(2),
         poll: Duration::from_millis(100),
         max_attempts: 5,
+        max_job_time: None,
     };
     c.shutdown_grace = Duration::from_secs(5);
     c
@@ -743,8 +744,10 @@ async fn metrics_count_routes_statuses_latencies_and_jobs() {
     let synth = TestSynth::default();
     let srv = Server::start(&synth, |_| {}).await;
     let (id, _) = srv.synthesised(&small_acc("metrics")).await;
-    let (_, _) = srv.post("/v1/automata", &small_acc("gate-metrics")).await;
+    let (_, first) = srv.post("/v1/automata", &small_acc("gate-metrics")).await;
     let (_, _) = srv.post("/v1/automata", &small_acc("gate-metrics-2")).await;
+    // The one worker holds the first gated job; the second waits in the queue.
+    srv.wait_job(first["job_id"].as_str().unwrap(), &["running"]).await;
     let q = json!({"mode": "dry", "state": [50.0, 25.0, 60.0], "u_nom": [0.0]});
     for _ in 0..3 {
         srv.post(&format!("/v1/automata/{id}/filter"), &q).await;

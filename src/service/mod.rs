@@ -6,10 +6,13 @@
 //! and on shutdown stop claiming, put running jobs back in the queue, drain connections).
 //! It must not compute: numerical work belongs to the core, run through `jobs` and `wire`.
 
+pub mod auth;
 pub mod errors;
+pub mod extract;
 pub mod filter_cache;
 pub mod metrics;
 pub mod openapi;
+pub mod process;
 pub mod routes;
 pub mod views;
 
@@ -31,7 +34,7 @@ use tokio::net::TcpListener;
 
 use crate::jobs::{JobConfig, JobPool};
 use crate::spec::SpecLimits;
-use crate::store::{Store, StoreError};
+use crate::store::{Store, StoreError, StoreOptions};
 
 use filter_cache::FilterCache;
 use metrics::Metrics;
@@ -75,6 +78,12 @@ pub struct ServiceConfig {
     pub spec_limits: SpecLimits,
     /// How long a shutdown waits for connections to drain and workers to put their jobs back.
     pub shutdown_grace: Duration,
+    /// API keys; empty means every route is open (`service::auth`).
+    pub api_keys: auth::ApiKeys,
+    /// Most jobs waiting in the queue: `POST /v1/automata` answers 429 `too_many_jobs` beyond.
+    pub max_queued_jobs: usize,
+    /// Busy timeout, write retries and size cap of the store.
+    pub store: StoreOptions,
 }
 
 impl ServiceConfig {
@@ -88,6 +97,9 @@ impl ServiceConfig {
             inline_batch_bytes: 16 << 10,
             spec_limits: SpecLimits::default(),
             shutdown_grace: Duration::from_secs(10),
+            api_keys: auth::ApiKeys::default(),
+            max_queued_jobs: 100,
+            store: StoreOptions::default(),
         }
     }
 }
@@ -110,6 +122,8 @@ pub struct AppInner {
     pub config: ServiceConfig,
     stopping: AtomicBool,
     pub started: Instant,
+    /// Held from the queue-limit check to the store's write of a submission.
+    pub admission: tokio::sync::Mutex<()>,
 }
 
 #[derive(Clone)]
@@ -150,6 +164,7 @@ pub fn router(app: AppState) -> Router {
         .fallback(r::no_route)
         .method_not_allowed_fallback(r::method_not_allowed)
         .layer(DefaultBodyLimit::max(limit))
+        .layer(axum::middleware::from_fn_with_state(app.clone(), auth::require_key))
         .layer(axum::middleware::from_fn_with_state(app.clone(), track))
         .layer(tower_http::trace::TraceLayer::new_for_http().make_span_with(|req: &Request| {
             // Field values are evaluated only when the span is enabled (debug level).
@@ -279,6 +294,19 @@ pub async fn render_metrics(app: &AppState) -> Result<String, StoreError> {
         "Seconds since the server started.",
         &[(String::new(), app.started.elapsed().as_secs_f64())],
     );
+    // The standard process gauges (Linux); left out where /proc cannot be read.
+    if let Some(rss) = process::resident_memory_bytes() {
+        family(
+            &mut out,
+            "process_resident_memory_bytes",
+            "gauge",
+            "Resident memory size in bytes.",
+            &[(String::new(), rss as f64)],
+        );
+    }
+    if let Some(fds) = process::open_fds() {
+        family(&mut out, "process_open_fds", "gauge", "Number of open file descriptors.", &[(String::new(), fds as f64)]);
+    }
     Ok(out)
 }
 
@@ -289,7 +317,7 @@ pub async fn run(
     listener: TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServiceError> {
-    let store = Store::open(&config.db).await?;
+    let store = Store::open_with(&config.db, config.store.clone()).await?;
     // Jobs left running by a process that died: queued again at once if their heartbeat is stale
     // (the reaper catches the rest once it is).
     let stale_ms = config.jobs.stale_after.as_millis() as i64;
@@ -305,8 +333,20 @@ pub async fn run(
         config: config.clone(),
         stopping: AtomicBool::new(false),
         started: Instant::now(),
+        admission: tokio::sync::Mutex::new(()),
     }));
     let addr: Option<SocketAddr> = listener.local_addr().ok();
+    // Logged before `hycbf serving`, so a reader of the log has seen it once that line is out.
+    let (ro_keys, rw_keys) = config.api_keys.counts();
+    if config.api_keys.enabled() {
+        tracing::info!(read_only = ro_keys, read_write = rw_keys, "access control on: routes need an API key");
+    } else if addr.is_some_and(|a| !a.ip().is_loopback()) {
+        tracing::warn!(
+            addr = ?addr,
+            "listening beyond loopback without API keys: anyone who can reach this address can submit, cancel \
+             and delete automata; configure --api-key or --api-keys-file"
+        );
+    }
     tracing::info!(
         addr = ?addr,
         db = %config.db.display(),
