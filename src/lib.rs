@@ -31,6 +31,7 @@ pub mod barrier;
 pub mod cli;
 pub mod demo;
 pub mod expr;
+pub mod figures;
 pub mod filter;
 /// Fuzz entry points shared by `fuzz/` and `tests/fuzz_corpus.rs` (not part of the API).
 #[doc(hidden)]

@@ -7,11 +7,13 @@
 //! It must not compute: numerical work belongs to the core, run through `jobs` and `wire`.
 
 pub mod auth;
+pub mod dashboard;
 pub mod errors;
 pub mod extract;
 pub mod filter_cache;
 pub mod metrics;
 pub mod openapi;
+pub mod plots;
 pub mod process;
 pub mod routes;
 pub mod views;
@@ -54,11 +56,14 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("POST", "/v1/automata/{id}/filter"),
     ("POST", "/v1/automata/{id}/filter/batch"),
     ("POST", "/v1/automata/{id}/simulate"),
+    ("GET", "/v1/automata/{id}/plot.svg"),
     ("GET", "/v1/jobs/{id}"),
     ("DELETE", "/v1/jobs/{id}"),
     ("GET", "/healthz"),
     ("GET", "/metrics"),
     ("GET", "/openapi.json"),
+    ("GET", "/"),
+    ("GET", "/ui/{file}"),
 ];
 
 /// Everything the server is configured with.
@@ -118,6 +123,8 @@ pub struct AppInner {
     pub store: Store,
     pub jobs: JobPool,
     pub filters: FilterCache,
+    /// Decoded grids for the picture routes.
+    pub plot_grids: plots::GridCache,
     pub metrics: Metrics,
     pub config: ServiceConfig,
     stopping: AtomicBool,
@@ -156,11 +163,14 @@ pub fn router(app: AppState) -> Router {
         .route("/v1/automata/{id}/transitions/{from}/{to}/grids/{kind}", get(r::transition_grid))
         .route("/v1/automata/{id}/filter", post(r::filter))
         .route("/v1/automata/{id}/filter/batch", post(r::filter_batch))
-        .route("/v1/automata/{id}/simulate", post(r::simulate))
+        .route("/v1/automata/{id}/simulate", post(plots::simulate))
+        .route("/v1/automata/{id}/plot.svg", get(plots::plot_svg))
         .route("/v1/jobs/{id}", get(r::get_job).delete(r::delete_job))
         .route("/healthz", get(r::healthz))
         .route("/metrics", get(r::metrics))
         .route("/openapi.json", get(r::openapi))
+        .route("/", get(dashboard::index))
+        .route("/ui/{file}", get(dashboard::asset))
         .fallback(r::no_route)
         .method_not_allowed_fallback(r::method_not_allowed)
         .layer(DefaultBodyLimit::max(limit))
@@ -329,6 +339,7 @@ pub async fn run(
         store: store.clone(),
         jobs,
         filters: FilterCache::new(config.filter_cache_bytes),
+        plot_grids: plots::GridCache::new(config.filter_cache_bytes / 4),
         metrics: Metrics::default(),
         config: config.clone(),
         stopping: AtomicBool::new(false),
