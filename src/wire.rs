@@ -156,6 +156,21 @@ pub fn filter_one(
     prefix: &str,
 ) -> Result<FilterResponse, WireError> {
     let (mode, next) = filter.resolve(&req.mode, req.next.as_deref()).map_err(|e| filter_error(&e, prefix))?;
+    // The grid's box is the automaton's domain (CONTRACT section 3): a state outside it is refused
+    // whichever CBF the query picks, analytic ones included. States of the wrong length or with
+    // non-finite components get the filter's own errors below.
+    let grid = &filter.automaton().grid;
+    if req.state.len() == grid.ndim() && req.state.iter().all(|v| v.is_finite()) {
+        if let Some(i) = outside_axis(filter, &req.state) {
+            let a = grid.axis(i);
+            let name = &filter.automaton().states[i];
+            return Err(WireError::new(
+                "outside_grid",
+                format!("state {name} = {} lies outside the grid's range [{}, {}]", req.state[i], a.lo, a.hi),
+                Some(format!("{prefix}/state/{i}")),
+            ));
+        }
+    }
     let choice = match req.cbf {
         CbfChoiceDoc::SwitchAware => CbfChoice::SwitchAware,
         CbfChoiceDoc::Local => CbfChoice::Local,
