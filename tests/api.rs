@@ -258,7 +258,11 @@ async fn filter_errors_are_422_with_paths_and_batches_keep_order() {
         (json!({"mode": "snow", "state": [50.0, 25.0, 60.0], "u_nom": [0.0]}), "unknown_mode", "/mode"),
         (json!({"mode": "dry", "state": [500.0, 25.0, 60.0], "u_nom": [0.0]}), "outside_grid", "/state/0"),
         // dry's local CBF is analytic: the grid's box bounds the domain all the same.
-        (json!({"mode": "dry", "state": [50.0, 25.0, 600.0], "u_nom": [0.0], "cbf": "local"}), "outside_grid", "/state/2"),
+        (
+            json!({"mode": "dry", "state": [50.0, 25.0, 600.0], "u_nom": [0.0], "cbf": "local"}),
+            "outside_grid",
+            "/state/2",
+        ),
         (json!({"mode": "dry", "state": [50.0, 25.0, 60.0], "u_nom": [0.0], "cbf": "global"}), "no_global_cbf", "/cbf"),
         (json!({"mode": "dry", "state": [50.0, 25.0, 60.0]}), "invalid_request", "/"),
         (json!({"mode": "dry", "state": [50.0, "x", 60.0], "u_nom": [0.0]}), "invalid_request", "/state/1"),

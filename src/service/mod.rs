@@ -315,7 +315,13 @@ pub async fn render_metrics(app: &AppState) -> Result<String, StoreError> {
         );
     }
     if let Some(fds) = process::open_fds() {
-        family(&mut out, "process_open_fds", "gauge", "Number of open file descriptors.", &[(String::new(), fds as f64)]);
+        family(
+            &mut out,
+            "process_open_fds",
+            "gauge",
+            "Number of open file descriptors.",
+            &[(String::new(), fds as f64)],
+        );
     }
     Ok(out)
 }
