@@ -112,7 +112,21 @@ fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
 }
 
 fn request(method: &str, addr: SocketAddr, path: &str, body: Option<&[u8]>) -> Vec<u8> {
+    request_with_key(method, addr, path, body, None)
+}
+
+/// The bytes of one HTTP/1.1 request, with a Bearer key when one is given.
+pub(crate) fn request_with_key(
+    method: &str,
+    addr: SocketAddr,
+    path: &str,
+    body: Option<&[u8]>,
+    key: Option<&str>,
+) -> Vec<u8> {
     let mut r = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\n");
+    if let Some(key) = key {
+        r.push_str(&format!("Authorization: Bearer {key}\r\n"));
+    }
     if let Some(b) = body {
         r.push_str(&format!("Content-Type: application/json\r\nContent-Length: {}\r\n", b.len()));
     }

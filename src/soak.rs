@@ -97,19 +97,7 @@ struct Target {
 
 impl Target {
     fn request(&self, method: &str, path: &str, body: Option<&[u8]>) -> Vec<u8> {
-        let mut r = format!("{method} {path} HTTP/1.1\r\nHost: {}\r\n", self.addr);
-        if let Some(key) = &self.auth {
-            r.push_str(&format!("Authorization: Bearer {key}\r\n"));
-        }
-        if let Some(b) = body {
-            r.push_str(&format!("Content-Type: application/json\r\nContent-Length: {}\r\n", b.len()));
-        }
-        r.push_str("\r\n");
-        let mut bytes = r.into_bytes();
-        if let Some(b) = body {
-            bytes.extend_from_slice(b);
-        }
-        bytes
+        crate::loadgen::request_with_key(method, self.addr, path, body, self.auth.as_deref())
     }
 
     /// One request on a fresh connection: (status, body).
