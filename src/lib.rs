@@ -37,6 +37,7 @@ pub mod filter;
 #[doc(hidden)]
 pub mod fuzzing;
 pub mod grid;
+pub mod human;
 pub mod jobs;
 pub mod levelset;
 pub mod loadgen;

@@ -1,0 +1,227 @@
+//! The spec exactly as POSTed (CONTRACT section 1): the serde types that accept the documented
+//! JSON and nothing else, their defaults, and the parse that puts a JSON pointer on every error.
+//!
+//! Owns: `SpecDoc` and its parts, and `SpecDoc::from_json`. It must not check meaning (names,
+//! dimensions, expressions): `validate` does, with the paths this parse leaves.
+
+use std::collections::BTreeMap;
+use std::fmt;
+
+use serde::de::{self, Deserializer, Visitor};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use super::error::{escape_pointer, SpecError, SpecErrorKind};
+
+/// The spec exactly as POSTed (CONTRACT section 1). Unknown fields are refused.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SpecDoc {
+    pub name: String,
+    pub states: Vec<String>,
+    pub controls: Vec<String>,
+    #[serde(default)]
+    pub params: BTreeMap<String, f64>,
+    pub modes: Vec<ModeDoc>,
+    #[serde(default)]
+    pub transitions: Vec<TransitionDoc>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub global_cbf: Option<String>,
+    pub grid: GridDoc,
+    #[serde(default)]
+    pub solver: SolverDoc,
+    /// Optional units per state or control name, used to label plots (an extension).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub units: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ModeDoc {
+    pub name: String,
+    pub f: Vec<String>,
+    pub g: Vec<Vec<String>>,
+    pub u_min: Vec<NumberOrExpr>,
+    pub u_max: Vec<NumberOrExpr>,
+    pub cbf: String,
+    #[serde(default = "default_alpha")]
+    pub alpha: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub constraint: Option<String>,
+    #[serde(default)]
+    pub refine_cbf: bool,
+}
+
+fn default_alpha() -> f64 {
+    1.0
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TransitionDoc {
+    pub from: String,
+    pub to: String,
+    /// A SET (string, all, any, not, box); parsed during validation so that errors carry paths.
+    pub guard: Value,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct GridDoc {
+    pub lo: Vec<f64>,
+    pub hi: Vec<f64>,
+    pub points: Vec<u64>,
+    #[serde(default)]
+    pub periodic: Vec<String>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum AccuracyDoc {
+    Low,
+    Medium,
+    High,
+    VeryHigh,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SolverDoc {
+    #[serde(default = "default_accuracy")]
+    pub accuracy: AccuracyDoc,
+    #[serde(default = "default_horizon")]
+    pub horizon: f64,
+    #[serde(default = "default_tolerance")]
+    pub tolerance: f64,
+    #[serde(default = "default_cfl")]
+    pub cfl: f64,
+    /// Stop a solve once it has converged (MATH.md); false runs every solve to `horizon`.
+    #[serde(default = "default_true")]
+    pub stop_on_convergence: bool,
+}
+
+fn default_accuracy() -> AccuracyDoc {
+    AccuracyDoc::High
+}
+
+fn default_horizon() -> f64 {
+    20.0
+}
+
+fn default_tolerance() -> f64 {
+    1e-3
+}
+
+fn default_cfl() -> f64 {
+    0.75
+}
+
+fn default_true() -> bool {
+    true
+}
+
+impl Default for SolverDoc {
+    fn default() -> Self {
+        SolverDoc {
+            accuracy: default_accuracy(),
+            horizon: default_horizon(),
+            tolerance: default_tolerance(),
+            cfl: default_cfl(),
+            stop_on_convergence: true,
+        }
+    }
+}
+
+/// A control bound: a number or a constant expression of the params.
+#[derive(Debug, Clone, PartialEq)]
+pub enum NumberOrExpr {
+    Number(f64),
+    Expr(String),
+}
+
+impl Serialize for NumberOrExpr {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            NumberOrExpr::Number(x) => s.serialize_f64(*x),
+            NumberOrExpr::Expr(e) => s.serialize_str(e),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for NumberOrExpr {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = NumberOrExpr;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a number or a constant expression string")
+            }
+            fn visit_f64<E: de::Error>(self, v: f64) -> Result<NumberOrExpr, E> {
+                Ok(NumberOrExpr::Number(v))
+            }
+            fn visit_i64<E: de::Error>(self, v: i64) -> Result<NumberOrExpr, E> {
+                Ok(NumberOrExpr::Number(v as f64))
+            }
+            fn visit_u64<E: de::Error>(self, v: u64) -> Result<NumberOrExpr, E> {
+                Ok(NumberOrExpr::Number(v as f64))
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<NumberOrExpr, E> {
+                Ok(NumberOrExpr::Expr(v.to_string()))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+impl SpecDoc {
+    /// Parses JSON text into the wire format, with JSON-pointer paths on every error.
+    pub fn from_json(text: &[u8]) -> Result<SpecDoc, SpecError> {
+        let mut de = serde_json::Deserializer::from_slice(text);
+        let doc: SpecDoc = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+            let path = pointer_from_path(e.path());
+            let inner = e.into_inner();
+            let kind = match inner.classify() {
+                _ if inner.to_string().starts_with("number out of range") => SpecErrorKind::NonFinite,
+                serde_json::error::Category::Syntax | serde_json::error::Category::Eof => SpecErrorKind::MalformedJson,
+                _ if inner.to_string().starts_with("unknown field") => SpecErrorKind::UnknownField,
+                _ => SpecErrorKind::WrongType,
+            };
+            SpecError::new(kind, path, strip_position(&inner))
+        })?;
+        de.end().map_err(|e| SpecError::new(SpecErrorKind::MalformedJson, "/", strip_position(&e)))?;
+        Ok(doc)
+    }
+}
+
+/// A serde path as a JSON pointer (RFC 6901), `/` for the root.
+pub(crate) fn pointer_from_path(path: &serde_path_to_error::Path) -> String {
+    use serde_path_to_error::Segment;
+    let mut out = String::new();
+    for seg in path.iter() {
+        match seg {
+            Segment::Seq { index } => out.push_str(&format!("/{index}")),
+            Segment::Map { key } => out.push_str(&format!("/{}", escape_pointer(key))),
+            Segment::Enum { variant } => out.push_str(&format!("/{}", escape_pointer(variant))),
+            Segment::Unknown => {}
+        }
+    }
+    if out.is_empty() {
+        "/".into()
+    } else {
+        out
+    }
+}
+
+/// serde_json's message without its "at line L column C" suffix, which we replace by the path.
+fn strip_position(e: &serde_json::Error) -> String {
+    let s = e.to_string();
+    let msg = match s.rfind(" at line ") {
+        Some(i) => s[..i].to_string(),
+        None => s,
+    };
+    if e.line() > 0 {
+        format!("{msg} (line {}, column {})", e.line(), e.column())
+    } else {
+        msg
+    }
+}
