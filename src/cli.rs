@@ -20,7 +20,7 @@ use crate::jobs::{self, CancelReason, CancelToken, JobConfig, JobOutcome};
 use crate::service::{self, filter_cache, views, ServiceConfig};
 use crate::spec::{Automaton, SpecError, SpecLimits};
 use crate::store::{JobStatus, Store, StoreError, Submission};
-use crate::synthesis::{GridKey, MODE_GRIDS, TRANSITION_GRIDS};
+use crate::synthesis::{GridKey, GridKind};
 use crate::wire::{self, WireError};
 
 /// Switch-aware control barrier functions for hybrid systems.
@@ -441,7 +441,7 @@ pub fn summary(aut: &Automaton) -> String {
     let shape = aut.grid.shape();
     let points = aut.grid.len() as u128;
     let per_grid = points * 4;
-    let stored = (MODE_GRIDS.len() * aut.modes.len() + TRANSITION_GRIDS.len() * aut.transitions.len()) as u128;
+    let stored = (GridKind::MODE.len() * aut.modes.len() + GridKind::TRANSITION.len() * aut.transitions.len()) as u128;
     let mut s = String::new();
     let line = |s: &mut String, k: &str, v: String| s.push_str(&format!("  {k:<12}{v}\n"));
     s.push_str(&format!("{}: valid\n", d.name));
@@ -484,8 +484,8 @@ pub fn summary(aut: &Automaton) -> String {
         "grids",
         format!(
             "{stored} stored ({} per mode, {} per transition): {} in all",
-            MODE_GRIDS.len(),
-            TRANSITION_GRIDS.len(),
+            GridKind::MODE.len(),
+            GridKind::TRANSITION.len(),
             human_bytes(per_grid * stored)
         ),
     );
@@ -718,7 +718,8 @@ async fn simulate(db: &Path, id: &str, request: &Path, args: SimulateFigureArgs)
         Format::Svg => {
             let aut = filter.automaton();
             let visited = figures::visited_modes(aut, &resp);
-            let keys: Vec<GridKey> = visited.iter().map(|&q| GridKey::mode(&aut.modes[q].name, "safe")).collect();
+            let keys: Vec<GridKey> =
+                visited.iter().map(|&q| GridKey::mode(&aut.modes[q].name, GridKind::Safe)).collect();
             let store = open_succeeded(db, id).await?;
             let values = service::plots::stored_grids(&store, id, &keys).await;
             store.close().await;

@@ -12,8 +12,8 @@ use crate::figures::{self, SimulationPlan, SlicePlan};
 use crate::filter::SafetyFilter;
 use crate::plot::{self, Curve, Layer, Slice};
 use crate::spec::Automaton;
-use crate::synthesis::GridKey;
 use crate::synthesis::Synthesis;
+use crate::synthesis::{GridKey, GridKind};
 use crate::wire::{self, ControllerDoc, SimulateRequest, SimulateResponse};
 
 /// The ACC example, as shipped in `api/examples/acc.json`.
@@ -218,12 +218,13 @@ pub fn figures(
     write(format!("{case}-phase.svg"), svg)?;
 
     // The sets on the same slice, through the figure the API's plot.svg draws.
-    let mut keys = vec![GridKey::mode(&aut.modes[0].name, "local"), GridKey::mode(&aut.modes[0].name, "safe")];
+    let mut keys =
+        vec![GridKey::mode(&aut.modes[0].name, GridKind::Local), GridKey::mode(&aut.modes[0].name, GridKind::Safe)];
     if aut.modes.len() > 1 {
-        keys.push(GridKey::mode(&aut.modes[1].name, "local"));
+        keys.push(GridKey::mode(&aut.modes[1].name, GridKind::Local));
     }
     if let Some(t) = aut.transitions.first() {
-        keys.push(GridKey::transition(&aut.modes[t.from].name, &aut.modes[t.to].name, "unsafe_switching"));
+        keys.push(GridKey::transition(&aut.modes[t.from].name, &aut.modes[t.to].name, GridKind::UnsafeSwitching));
     }
     let values = keys
         .iter()

@@ -15,7 +15,7 @@ use crate::plot::{
     Curve, Layer, LegendEntry, Marker, Series, Slice, SliceView, TimePanel, SWITCH_COLOUR,
 };
 use crate::spec::Automaton;
-use crate::synthesis::{GridKey, Synthesis, MODE_GRIDS, TRANSITION_GRIDS};
+use crate::synthesis::{GridKey, GridKind, Synthesis};
 use crate::wire::SimulateResponse;
 
 /// The default size of `plot.svg`, in pixels.
@@ -171,12 +171,12 @@ fn state_index(aut: &Automaton, param: &str, text: &str) -> Result<usize, Figure
 pub fn grid_names(aut: &Automaton) -> Vec<String> {
     let mut out = Vec::new();
     for m in &aut.modes {
-        for k in MODE_GRIDS {
+        for k in GridKind::MODE {
             out.push(GridKey::mode(&m.name, k).file_stem());
         }
     }
     for t in &aut.transitions {
-        for k in TRANSITION_GRIDS {
+        for k in GridKind::TRANSITION {
             out.push(GridKey::transition(&aut.modes[t.from].name, &aut.modes[t.to].name, k).file_stem());
         }
     }
@@ -200,12 +200,12 @@ pub fn parse_grid_name(aut: &Automaton, name: &str) -> Result<GridKey, String> {
             if !has_mode(stem) {
                 return Err(format!("there is no mode `{stem}` (in `{name}`); {}", known()));
             }
-            if !MODE_GRIDS.contains(&kind) {
+            let Some(kind) = GridKind::parse_mode(kind) else {
                 return Err(format!(
                     "a mode has no grid `{kind}` (in `{name}`); its grids are {}",
-                    MODE_GRIDS.join(", ")
+                    GridKind::list(&GridKind::MODE)
                 ));
-            }
+            };
             Ok(GridKey::mode(stem, kind))
         }
         Some((from, to)) => {
@@ -213,12 +213,12 @@ pub fn parse_grid_name(aut: &Automaton, name: &str) -> Result<GridKey, String> {
             if !exists {
                 return Err(format!("there is no transition `{from}` -> `{to}` (in `{name}`); {}", known()));
             }
-            if !TRANSITION_GRIDS.contains(&kind) {
+            let Some(kind) = GridKind::parse_transition(kind) else {
                 return Err(format!(
                     "a transition has no grid `{kind}` (in `{name}`); its grids are {}",
-                    TRANSITION_GRIDS.join(", ")
+                    GridKind::list(&GridKind::TRANSITION)
                 ));
-            }
+            };
             Ok(GridKey::transition(from, to, kind))
         }
     }
@@ -239,7 +239,7 @@ pub struct SlicePlan {
 /// other axes at the middle of their range, 800 x 600.
 pub fn resolve_plot(aut: &Automaton, q: &FigureQuery) -> Result<SlicePlan, FigureError> {
     let grids = match &q.grids {
-        None => aut.modes.iter().map(|m| GridKey::mode(&m.name, "safe")).collect(),
+        None => aut.modes.iter().map(|m| GridKey::mode(&m.name, GridKind::Safe)).collect(),
         Some(text) => {
             let mut keys: Vec<GridKey> = Vec::new();
             for name in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {

@@ -516,7 +516,7 @@ async fn a_corrupt_grid_is_a_500_that_says_so() {
     let wrong = vec![1.0f32; 16 * 21 * 21];
     let bounds = hycbf::store::GridBounds { lo: vec![0.0; 3], hi: vec![1.0; 3], periodic: vec![false; 3] };
     let other = hycbf::store::EncodedGrid::encode(
-        hycbf::synthesis::GridKey::transition("dry", "ice", "refined"),
+        hycbf::synthesis::GridKey::transition("dry", "ice", hycbf::synthesis::GridKind::Refined),
         vec![16, 21, 21],
         bounds,
         &wrong,

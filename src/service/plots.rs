@@ -19,7 +19,7 @@ use axum::response::{IntoResponse, Response};
 use crate::figures::{self, FigureError, FigureQuery, Format};
 use crate::spec::Automaton;
 use crate::store::{Store, StoreError};
-use crate::synthesis::GridKey;
+use crate::synthesis::{GridKey, GridKind};
 use crate::wire::{self, SimulateRequest, WireError};
 
 use super::errors::ApiError;
@@ -208,7 +208,7 @@ pub async fn simulate(
         .map_err(|e| ApiError::Internal(format!("a simulation panicked: {e}")))??;
     let aut = filter.automaton();
     let visited = figures::visited_modes(aut, &resp);
-    let keys: Vec<GridKey> = visited.iter().map(|&q| GridKey::mode(&aut.modes[q].name, "safe")).collect();
+    let keys: Vec<GridKey> = visited.iter().map(|&q| GridKey::mode(&aut.modes[q].name, GridKind::Safe)).collect();
     let values = cached_grids(&app, &id, &keys).await?;
     let svg = tokio::task::spawn_blocking(move || {
         let safe: Vec<(usize, &[f32])> = visited.iter().copied().zip(values.iter().map(|v| v.as_slice())).collect();
@@ -227,7 +227,11 @@ mod tests {
     #[test]
     fn the_grid_cache_keys_on_the_checksum_and_evicts_the_least_recently_used() {
         let cache = GridCache::new(3 * 400);
-        let (a, b, c) = (GridKey::mode("dry", "safe"), GridKey::mode("ice", "safe"), GridKey::mode("dry", "local"));
+        let (a, b, c) = (
+            GridKey::mode("dry", GridKind::Safe),
+            GridKey::mode("ice", GridKind::Safe),
+            GridKey::mode("dry", GridKind::Local),
+        );
         cache.insert("id", &a, "s1", Arc::new(vec![1.0; 100]));
         cache.insert("id", &b, "s2", Arc::new(vec![2.0; 100]));
         cache.insert("id", &c, "s3", Arc::new(vec![3.0; 100]));
@@ -236,7 +240,7 @@ mod tests {
         assert!(cache.get("other", &a, "s1").is_none());
         assert_eq!(cache.get("id", &a, "s1").unwrap()[0], 1.0);
         // b is now the least recently used.
-        cache.insert("id", &GridKey::mode("wet", "safe"), "s4", Arc::new(vec![4.0; 100]));
+        cache.insert("id", &GridKey::mode("wet", GridKind::Safe), "s4", Arc::new(vec![4.0; 100]));
         assert_eq!(cache.usage(), (3, 1200));
         assert!(cache.get("id", &b, "s2").is_none());
         assert!(cache.get("id", &a, "s1").is_some() && cache.get("id", &c, "s3").is_some());

@@ -16,7 +16,7 @@ use crate::grid::ValueGrid;
 use crate::jobs::CancelReason;
 use crate::spec::{Automaton, SpecDoc};
 use crate::store::{CancelOutcome, JobStatus, Submission};
-use crate::synthesis::{GridKey, MODE_GRIDS, TRANSITION_GRIDS};
+use crate::synthesis::{GridKey, GridKind};
 use crate::wire::{self, BatchRequest, FilterRequest, SimulateRequest, WireError};
 
 use super::errors::ApiError;
@@ -314,13 +314,13 @@ pub async fn mode_grid(
     State(app): State<AppState>,
     Path((id, mode, kind)): Path<(String, String, String)>,
 ) -> Result<Response, ApiError> {
-    let kind = strip_npy(&kind);
-    if !MODE_GRIDS.contains(&kind) {
+    let name = strip_npy(&kind);
+    let Some(kind) = GridKind::parse_mode(name) else {
         return Err(ApiError::NotFound(format!(
-            "there is no mode grid `{kind}`; a mode has {}",
-            MODE_GRIDS.join(", ")
+            "there is no mode grid `{name}`; a mode has {}",
+            GridKind::list(&GridKind::MODE)
         )));
-    }
+    };
     serve_grid(&app, &id, GridKey::mode(&mode, kind)).await
 }
 
@@ -328,13 +328,13 @@ pub async fn transition_grid(
     State(app): State<AppState>,
     Path((id, from, to, kind)): Path<(String, String, String, String)>,
 ) -> Result<Response, ApiError> {
-    let kind = strip_npy(&kind);
-    if !TRANSITION_GRIDS.contains(&kind) {
+    let name = strip_npy(&kind);
+    let Some(kind) = GridKind::parse_transition(name) else {
         return Err(ApiError::NotFound(format!(
-            "there is no transition grid `{kind}`; a transition has {}",
-            TRANSITION_GRIDS.join(", ")
+            "there is no transition grid `{name}`; a transition has {}",
+            GridKind::list(&GridKind::TRANSITION)
         )));
-    }
+    };
     serve_grid(&app, &id, GridKey::transition(&from, &to, kind)).await
 }
 

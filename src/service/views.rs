@@ -5,6 +5,7 @@ use serde::Serialize;
 use serde_json::Value;
 
 use crate::store::{rfc3339, AutomatonRecord, AutomatonSummary, GridMeta, JobRecord, JobStatus, StoreError};
+use crate::synthesis::GridKind;
 
 /// `GET /v1/jobs/{id}`.
 #[derive(Debug, Clone, Serialize)]
@@ -177,7 +178,7 @@ pub struct GridDoc {
     pub mode: String,
     /// The target mode of a transition grid.
     pub to: Option<String>,
-    pub kind: String,
+    pub kind: GridKind,
     pub shape: Vec<usize>,
     pub lo: Vec<f64>,
     pub hi: Vec<f64>,
@@ -204,7 +205,7 @@ pub fn grid_doc(id: &str, m: &GridMeta) -> GridDoc {
     GridDoc {
         mode: m.key.mode.clone(),
         to: m.key.to.clone(),
-        kind: m.key.kind.clone(),
+        kind: m.key.kind,
         shape: m.shape.clone(),
         lo: m.bounds.lo.clone(),
         hi: m.bounds.hi.clone(),

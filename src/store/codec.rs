@@ -13,7 +13,7 @@ use sha2::{Digest, Sha256};
 use super::error::{corrupt, StoreError};
 use crate::grid::ValueGrid;
 use crate::spec::Automaton;
-use crate::synthesis::{GridKey, ModeGrids, Synthesis, SynthesisReport, TransitionGrids};
+use crate::synthesis::{GridKey, GridKind, ModeGrids, Synthesis, SynthesisReport, TransitionGrids};
 
 /// The lattice a grid lives on, as stored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -154,19 +154,19 @@ pub fn decode_synthesis(
     let mut modes = Vec::with_capacity(aut.modes.len());
     for m in &aut.modes {
         modes.push(ModeGrids {
-            initial: find(GridKey::mode(&m.name, "initial"))?,
-            local: find(GridKey::mode(&m.name, "local"))?,
-            safe: find(GridKey::mode(&m.name, "safe"))?,
+            initial: find(GridKey::mode(&m.name, GridKind::Initial))?,
+            local: find(GridKey::mode(&m.name, GridKind::Local))?,
+            safe: find(GridKey::mode(&m.name, GridKind::Safe))?,
         });
     }
     let mut transitions = Vec::with_capacity(aut.transitions.len());
     for t in &aut.transitions {
         let (from, to) = (&aut.modes[t.from].name, &aut.modes[t.to].name);
         transitions.push(TransitionGrids {
-            refined: find(GridKey::transition(from, to, "refined"))?,
-            safe_switching: find(GridKey::transition(from, to, "safe_switching"))?,
-            unsafe_switching: find(GridKey::transition(from, to, "unsafe_switching"))?,
-            back_unsafe: find(GridKey::transition(from, to, "back_unsafe"))?,
+            refined: find(GridKey::transition(from, to, GridKind::Refined))?,
+            safe_switching: find(GridKey::transition(from, to, GridKind::SafeSwitching))?,
+            unsafe_switching: find(GridKey::transition(from, to, GridKind::UnsafeSwitching))?,
+            back_unsafe: find(GridKey::transition(from, to, GridKind::BackUnsafe))?,
         });
     }
     Ok(Synthesis { shape, modes, transitions, report })
@@ -179,7 +179,7 @@ mod tests {
     fn grid() -> EncodedGrid {
         let bounds = GridBounds { lo: vec![0.0, 0.0], hi: vec![1.0, 2.0], periodic: vec![false, false] };
         let values: Vec<f32> = (0..12).map(|i| i as f32 * 0.5 - 2.0).collect();
-        EncodedGrid::encode(GridKey::transition("dry", "ice", "refined"), vec![3, 4], bounds, &values)
+        EncodedGrid::encode(GridKey::transition("dry", "ice", GridKind::Refined), vec![3, 4], bounds, &values)
     }
 
     #[test]

@@ -303,7 +303,7 @@ impl Store {
             .bind(&job.automaton_id)
             .bind(&m.key.mode)
             .bind(&m.key.to)
-            .bind(&m.key.kind)
+            .bind(m.key.kind.as_str())
             .bind(serde_json::to_string(&m.shape).expect("a shape serialises"))
             .bind(serde_json::to_string(&m.bounds).expect("bounds serialise"))
             .bind(&m.checksum)

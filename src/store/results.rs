@@ -10,12 +10,13 @@ use super::automata::AutomatonRecord;
 use super::codec::{EncodedGrid, GridBounds, GridMeta};
 use super::error::{corrupt, StoreError};
 use super::Store;
-use crate::synthesis::GridKey;
+use crate::synthesis::{GridKey, GridKind};
 
 pub(super) fn grid_from_row(row: &sqlx::sqlite::SqliteRow, with_data: bool) -> Result<EncodedGrid, StoreError> {
     let mode: String = row.try_get("mode")?;
     let to: Option<String> = row.try_get("to_mode")?;
     let kind: String = row.try_get("kind")?;
+    let kind: GridKind = kind.parse().map_err(|e| corrupt(format!("a grid of mode {mode}"), e))?;
     let key = GridKey { mode, to, kind };
     let what = || format!("grid {}", key.file_stem());
     let shape: String = row.try_get("shape")?;
@@ -60,7 +61,7 @@ impl Store {
         .bind(automaton_id)
         .bind(&key.mode)
         .bind(key.to.as_deref().unwrap_or(""))
-        .bind(&key.kind)
+        .bind(key.kind.as_str())
         .fetch_optional(&self.pool)
         .await?;
         row.map(|r| grid_from_row(&r, true)).transpose()
