@@ -7,6 +7,7 @@
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+pub use crate::error_code::ErrorCode;
 use crate::expr::{Expr, Scope};
 use crate::filter::qp::QpStatus;
 use crate::filter::{CbfChoice, FilterError, FilterOutput, Query, SafetyFilter};
@@ -15,15 +16,23 @@ use crate::simulate::{Controller, Simulation, SimulationError, Trajectory};
 /// A request error: a machine-readable code, a message for a person, and where (JSON pointer).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct WireError {
+    /// The code as the error body carries it: `error_code().as_str()`.
     pub code: &'static str,
     pub message: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub path: Option<String>,
+    #[serde(skip)]
+    error_code: ErrorCode,
 }
 
 impl WireError {
-    pub fn new(code: &'static str, message: impl Into<String>, path: Option<String>) -> WireError {
-        WireError { code, message: message.into(), path }
+    pub fn new(code: ErrorCode, message: impl Into<String>, path: Option<String>) -> WireError {
+        WireError { code: code.as_str(), message: message.into(), path, error_code: code }
+    }
+
+    /// The code, with the HTTP status it is answered with.
+    pub fn error_code(&self) -> ErrorCode {
+        self.error_code
     }
 }
 
@@ -45,14 +54,30 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, WireError> {
         let inner = e.into_inner();
         let code = match inner.classify() {
             // Valid JSON whose number does not fit a 64-bit float: 422, as in a spec.
-            _ if inner.to_string().starts_with("number out of range") => "non_finite",
-            serde_json::error::Category::Syntax | serde_json::error::Category::Eof => "malformed_json",
-            _ => "invalid_request",
+            _ if inner.to_string().starts_with("number out of range") => ErrorCode::NonFinite,
+            serde_json::error::Category::Syntax | serde_json::error::Category::Eof => ErrorCode::MalformedJson,
+            _ => ErrorCode::InvalidRequest,
         };
         WireError::new(code, inner.to_string(), Some(path))
     })?;
-    de.end().map_err(|e| WireError::new("malformed_json", e.to_string(), Some("/".into())))?;
+    de.end().map_err(|e| WireError::new(ErrorCode::MalformedJson, e.to_string(), Some("/".into())))?;
     Ok(value)
+}
+
+/// Why `bytes` is not JSON at all, if it is not. Called only after a typed parse failed: a
+/// typed parse may meet a wrong type before it meets the syntax error, and the user should hear
+/// about the syntax first.
+pub fn syntax_error(bytes: &[u8]) -> Option<WireError> {
+    match serde_json::from_slice::<serde::de::IgnoredAny>(bytes) {
+        Ok(_) => None,
+        Err(e) => Some(WireError::new(ErrorCode::MalformedJson, e.to_string(), Some("/".into()))),
+    }
+}
+
+/// Parses a request body into `T` as both shells do: `malformed_json` for text that is not JSON
+/// (even where a typed parse met a wrong type first), else the typed parse's error with its path.
+pub fn parse_request<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, WireError> {
+    parse_json(bytes).map_err(|e| syntax_error(bytes).unwrap_or(e))
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
@@ -129,22 +154,22 @@ fn status_name(s: QpStatus) -> &'static str {
 pub fn filter_error(e: &FilterError, prefix: &str) -> WireError {
     let at = |p: &str| Some(format!("{prefix}{p}"));
     match e {
-        FilterError::UnknownMode(_) => WireError::new("unknown_mode", e.to_string(), at("/mode")),
-        FilterError::UnknownNext { .. } => WireError::new("unknown_mode", e.to_string(), at("/next")),
+        FilterError::UnknownMode(_) => WireError::new(ErrorCode::UnknownMode, e.to_string(), at("/mode")),
+        FilterError::UnknownNext { .. } => WireError::new(ErrorCode::UnknownMode, e.to_string(), at("/next")),
         FilterError::Dimension { what, .. } => {
-            WireError::new("wrong_dimension", e.to_string(), at(&format!("/{what}")))
+            WireError::new(ErrorCode::WrongDimension, e.to_string(), at(&format!("/{what}")))
         }
         FilterError::NonFinite { what, index } => {
-            WireError::new("non_finite", e.to_string(), at(&format!("/{what}/{index}")))
+            WireError::new(ErrorCode::NonFinite, e.to_string(), at(&format!("/{what}/{index}")))
         }
         FilterError::TooLarge { what, index } => {
-            WireError::new("invalid_request", e.to_string(), at(&format!("/{what}/{index}")))
+            WireError::new(ErrorCode::InvalidRequest, e.to_string(), at(&format!("/{what}/{index}")))
         }
-        FilterError::Unrepresentable { .. } => WireError::new("non_finite", e.to_string(), at("/state")),
-        FilterError::OutsideGrid(_) => WireError::new("outside_grid", e.to_string(), at("/state")),
-        FilterError::NoGlobalCbf => WireError::new("no_global_cbf", e.to_string(), at("/cbf")),
-        FilterError::TooManyConstraints(_) => WireError::new("too_many_constraints", e.to_string(), at("/next")),
-        FilterError::Solver(_) => WireError::new("solver_failed", e.to_string(), None),
+        FilterError::Unrepresentable { .. } => WireError::new(ErrorCode::NonFinite, e.to_string(), at("/state")),
+        FilterError::OutsideGrid(_) => WireError::new(ErrorCode::OutsideGrid, e.to_string(), at("/state")),
+        FilterError::NoGlobalCbf => WireError::new(ErrorCode::NoGlobalCbf, e.to_string(), at("/cbf")),
+        FilterError::TooManyConstraints(_) => WireError::new(ErrorCode::TooManyConstraints, e.to_string(), at("/next")),
+        FilterError::Solver(_) => WireError::new(ErrorCode::SolverFailed, e.to_string(), None),
     }
 }
 
@@ -165,7 +190,7 @@ pub fn filter_one(
             let a = grid.axis(i);
             let name = &filter.automaton().states[i];
             return Err(WireError::new(
-                "outside_grid",
+                ErrorCode::OutsideGrid,
                 format!("state {name} = {} lies outside the grid's range [{}, {}]", req.state[i], a.lo, a.hi),
                 Some(format!("{prefix}/state/{i}")),
             ));
@@ -182,7 +207,7 @@ pub fn filter_one(
             // Name the offending component when we can.
             let axis = outside_axis(filter, &req.state);
             WireError::new(
-                "outside_grid",
+                ErrorCode::OutsideGrid,
                 msg.clone(),
                 Some(match axis {
                     Some(i) => format!("{prefix}/state/{i}"),
@@ -221,7 +246,7 @@ fn outside_axis(filter: &SafetyFilter, state: &[f64]) -> Option<usize> {
 pub fn filter_batch(filter: &SafetyFilter, batch: &BatchRequest, limit: usize) -> Result<BatchResponse, WireError> {
     if batch.queries.len() > limit {
         return Err(WireError::new(
-            "batch_too_large",
+            ErrorCode::BatchTooLarge,
             format!("a batch may hold at most {limit} queries, this one has {}", batch.queries.len()),
             Some("/queries".into()),
         ));
@@ -305,7 +330,7 @@ pub struct SimulateResponse {
 pub fn compile_simulation(filter: &SafetyFilter, req: &SimulateRequest) -> Result<Simulation, WireError> {
     let aut = filter.automaton();
     let mode = aut.mode_index(&req.mode).ok_or_else(|| {
-        WireError::new("unknown_mode", format!("there is no mode named `{}`", req.mode), Some("/mode".into()))
+        WireError::new(ErrorCode::UnknownMode, format!("there is no mode named `{}`", req.mode), Some("/mode".into()))
     })?;
     let vars: Vec<&str> = aut.states.iter().map(String::as_str).collect();
     let params: Vec<(&str, f64)> = aut.params.iter().map(|(k, v)| (k.as_str(), *v)).collect();
@@ -313,7 +338,7 @@ pub fn compile_simulation(filter: &SafetyFilter, req: &SimulateRequest) -> Resul
     let limits = crate::expr::Limits::default();
     let compile = |src: &str, path: String| {
         Expr::compile(src, &scope, &limits)
-            .map_err(|e| WireError::new("invalid_expression", format!("in `{src}`: {e}"), Some(path)))
+            .map_err(|e| WireError::new(ErrorCode::InvalidExpression, format!("in `{src}`: {e}"), Some(path)))
     };
     let nominal = req
         .nominal
@@ -342,21 +367,21 @@ pub fn simulate(filter: &SafetyFilter, req: &SimulateRequest) -> Result<Simulate
     let sim = compile_simulation(filter, req)?;
     if let Some(i) = outside_axis(filter, &req.state) {
         return Err(WireError::new(
-            "outside_grid",
+            ErrorCode::OutsideGrid,
             format!("the initial state's component {i} lies outside the grid"),
             Some(format!("/state/{i}")),
         ));
     }
     let traj = crate::simulate::simulate(filter, &sim).map_err(|e| match e {
-        SimulationError::BadStep(_) => WireError::new("invalid_request", e.to_string(), Some("/dt".into())),
+        SimulationError::BadStep(_) => WireError::new(ErrorCode::InvalidRequest, e.to_string(), Some("/dt".into())),
         SimulationError::BadEnd(_) | SimulationError::TooManySteps(_) => {
-            WireError::new("invalid_request", e.to_string(), Some("/t_end".into()))
+            WireError::new(ErrorCode::InvalidRequest, e.to_string(), Some("/t_end".into()))
         }
         SimulationError::NominalLength { .. } => {
-            WireError::new("wrong_dimension", e.to_string(), Some("/nominal".into()))
+            WireError::new(ErrorCode::WrongDimension, e.to_string(), Some("/nominal".into()))
         }
         SimulationError::Filter(FilterError::NoGlobalCbf) => {
-            WireError::new("no_global_cbf", "this automaton has no global_cbf", Some("/controller".into()))
+            WireError::new(ErrorCode::NoGlobalCbf, "this automaton has no global_cbf", Some("/controller".into()))
         }
         SimulationError::Filter(f) => filter_error(&f, ""),
     })?;

@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use crate::spec::SpecError;
 use crate::store::{JobStatus, StoreError};
-use crate::wire::WireError;
+use crate::wire::{ErrorCode, WireError};
 
 #[derive(Debug)]
 pub enum ApiError {
@@ -28,13 +28,13 @@ pub enum ApiError {
     /// 409: the automaton's synthesis has not succeeded (yet).
     NotReady { id: String, status: Option<JobStatus>, error: Option<String> },
     /// 409 with a code: an operation that conflicts with the resource's state.
-    Conflict { code: &'static str, message: String },
+    Conflict { code: ErrorCode, message: String },
     /// 413: the body exceeds the configured limit.
     TooLarge { limit: usize },
     /// 415: the body is not declared as JSON.
     UnsupportedMediaType { found: Option<String> },
     /// 400 with a code and message: a query string or body that cannot be read.
-    BadRequest { code: &'static str, message: String, path: Option<String> },
+    BadRequest { code: ErrorCode, message: String, path: Option<String> },
     /// 401: no API key, a malformed Authorization header or an unknown key (`service::auth`).
     Unauthorized(String),
     /// 403: a read-only key on a write route.
@@ -62,13 +62,13 @@ impl From<WireError> for ApiError {
 }
 
 #[derive(Serialize)]
-struct ErrorBody<'a> {
-    error: ErrorDetail<'a>,
+struct ErrorBody {
+    error: ErrorDetail,
 }
 
 #[derive(Serialize)]
-struct ErrorDetail<'a> {
-    code: &'a str,
+struct ErrorDetail {
+    code: ErrorCode,
     message: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     path: Option<String>,
@@ -76,35 +76,22 @@ struct ErrorDetail<'a> {
     kind: Option<serde_json::Value>,
 }
 
-/// The status code of a wire error code.
-pub fn wire_status(code: &str) -> StatusCode {
-    match code {
-        "malformed_json" => StatusCode::BAD_REQUEST,
-        "batch_too_large" => StatusCode::PAYLOAD_TOO_LARGE,
-        "solver_failed" => StatusCode::INTERNAL_SERVER_ERROR,
-        _ => StatusCode::UNPROCESSABLE_ENTITY,
-    }
-}
-
 impl ApiError {
-    /// The status, code, message, path and kind this error answers with.
-    fn parts(self) -> (StatusCode, String, String, Option<String>, Option<serde_json::Value>) {
+    /// The code, message, path and kind this error answers with; the status is the code's.
+    fn parts(self) -> (ErrorCode, String, Option<String>, Option<serde_json::Value>) {
         use ApiError as E;
+        use ErrorCode as C;
         match self {
-            E::Wire(w) => (wire_status(w.code), w.code.to_string(), w.message, w.path, None),
+            E::Wire(w) => (w.error_code(), w.message, w.path, None),
             E::InvalidSpec(e) => {
                 let kind = serde_json::to_value(e.kind).ok();
                 let malformed = e.kind == crate::spec::SpecErrorKind::MalformedJson;
-                let (status, code) = if malformed {
-                    (StatusCode::BAD_REQUEST, "malformed_json")
-                } else {
-                    (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec")
-                };
-                (status, code.to_string(), e.message, Some(e.path), kind)
+                let code = if malformed { C::MalformedJson } else { C::InvalidSpec };
+                (code, e.message, Some(e.path), kind)
             }
-            E::NotFound(m) => (StatusCode::NOT_FOUND, "not_found".into(), m, None, None),
-            E::NoRoute(m) => (StatusCode::NOT_FOUND, "no_route".into(), m, None, None),
-            E::MethodNotAllowed(m) => (StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed".into(), m, None, None),
+            E::NotFound(m) => (C::NotFound, m, None, None),
+            E::NoRoute(m) => (C::NoRoute, m, None, None),
+            E::MethodNotAllowed(m) => (C::MethodNotAllowed, m, None, None),
             E::NotReady { id, status, error } => {
                 let message = match (status, error) {
                     (Some(JobStatus::Failed), Some(err)) => {
@@ -118,19 +105,17 @@ impl ApiError {
                     ),
                     (None, _) => format!("automaton {id} has no synthesis job"),
                 };
-                (StatusCode::CONFLICT, "not_ready".into(), message, None, None)
+                (C::NotReady, message, None, None)
             }
-            E::Conflict { code, message } => (StatusCode::CONFLICT, code.into(), message, None, None),
+            E::Conflict { code, message } => (code, message, None, None),
             E::TooLarge { limit } => (
-                StatusCode::PAYLOAD_TOO_LARGE,
-                "payload_too_large".into(),
+                C::PayloadTooLarge,
                 format!("the request body is larger than this server's limit of {limit} bytes"),
                 None,
                 None,
             ),
             E::UnsupportedMediaType { found } => (
-                StatusCode::UNSUPPORTED_MEDIA_TYPE,
-                "unsupported_media_type".into(),
+                C::UnsupportedMediaType,
                 match found {
                     Some(ct) => format!("the body must be JSON (Content-Type: application/json), not `{ct}`"),
                     None => "the body must be JSON: send the header Content-Type: application/json".into(),
@@ -138,12 +123,11 @@ impl ApiError {
                 None,
                 None,
             ),
-            E::BadRequest { code, message, path } => (StatusCode::BAD_REQUEST, code.into(), message, path, None),
-            E::Unauthorized(m) => (StatusCode::UNAUTHORIZED, "unauthorized".into(), m, None, None),
-            E::Forbidden(m) => (StatusCode::FORBIDDEN, "forbidden".into(), m, None, None),
+            E::BadRequest { code, message, path } => (code, message, path, None),
+            E::Unauthorized(m) => (C::Unauthorized, m, None, None),
+            E::Forbidden(m) => (C::Forbidden, m, None, None),
             E::TooManyJobs { limit, retry_after } => (
-                StatusCode::TOO_MANY_REQUESTS,
-                "too_many_jobs".into(),
+                C::TooManyJobs,
                 format!(
                     "the job queue is full ({limit} jobs wait for a worker, this server's limit, --max-queued-jobs); \
                      the spec was not stored: POST it again in {retry_after} s"
@@ -151,29 +135,22 @@ impl ApiError {
                 None,
                 None,
             ),
-            E::ShuttingDown => (
-                StatusCode::SERVICE_UNAVAILABLE,
-                "shutting_down".into(),
-                "the server is shutting down; retry shortly".into(),
-                None,
-                None,
-            ),
+            E::ShuttingDown => (C::ShuttingDown, "the server is shutting down; retry shortly".into(), None, None),
             E::Store(StoreError::CorruptGrid { automaton, grid, reason }) => {
                 let message = format!(
                     "grid {grid} of automaton {automaton} is corrupt: {reason}; DELETE the automaton and POST its spec again"
                 );
                 tracing::error!(%automaton, %grid, %reason, "corrupt grid");
-                (StatusCode::INTERNAL_SERVER_ERROR, "corrupt_grid".into(), message, None, None)
+                (C::CorruptGrid, message, None, None)
             }
             E::Store(e @ StoreError::Full { .. }) => {
                 tracing::error!(error = %e, "database full");
-                (StatusCode::INSUFFICIENT_STORAGE, "storage_full".into(), e.to_string(), None, None)
+                (C::StorageFull, e.to_string(), None, None)
             }
             E::Store(e @ StoreError::Busy { .. }) => {
                 tracing::warn!(error = %e, "database busy");
                 (
-                    StatusCode::SERVICE_UNAVAILABLE,
-                    "storage_busy".into(),
+                    C::StorageBusy,
                     "the database stayed locked by another writer past every retry; retry shortly".into(),
                     None,
                     None,
@@ -181,26 +158,19 @@ impl ApiError {
             }
             E::Store(e) => {
                 tracing::error!(error = %e, "store error");
-                (
-                    StatusCode::INTERNAL_SERVER_ERROR,
-                    "internal".into(),
-                    "the server could not read or write its database; see its log".into(),
-                    None,
-                    None,
-                )
+                (C::Internal, "the server could not read or write its database; see its log".into(), None, None)
             }
             E::Internal(detail) => {
                 tracing::error!(error = %detail, "internal error");
-                (
-                    StatusCode::INTERNAL_SERVER_ERROR,
-                    "internal".into(),
-                    "internal error; see the server's log".into(),
-                    None,
-                    None,
-                )
+                (C::Internal, "internal error; see the server's log".into(), None, None)
             }
         }
     }
+}
+
+/// The HTTP status of an error code (`ErrorCode::http_status`).
+pub fn status_of(code: ErrorCode) -> StatusCode {
+    StatusCode::from_u16(code.http_status()).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR)
 }
 
 /// Longest message sent, in bytes: messages quote what the client sent (a name, an id), and an
@@ -235,11 +205,11 @@ impl IntoResponse for ApiError {
             ApiError::TooLarge { .. } => Some((header::CONNECTION, HeaderValue::from_static("close"))),
             _ => None,
         };
-        let (status, code, message, path, kind) = self.parts();
+        let (code, message, path, kind) = self.parts();
         let message = clip_message(message);
-        let body = ErrorBody { error: ErrorDetail { code: &code, message, path, kind } };
+        let body = ErrorBody { error: ErrorDetail { code, message, path, kind } };
         let bytes = serde_json::to_vec(&body).unwrap_or_else(|_| b"{\"error\":{\"code\":\"internal\"}}".to_vec());
-        let mut resp = (status, bytes).into_response();
+        let mut resp = (status_of(code), bytes).into_response();
         resp.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
         if let Some((name, value)) = extra {
             resp.headers_mut().insert(name, value);

@@ -10,6 +10,7 @@ use axum::http::request::Parts;
 use serde::de::DeserializeOwned;
 
 use super::errors::ApiError;
+use crate::wire::ErrorCode;
 
 /// `axum::extract::Path`, rejecting with 400 `invalid_path` (e.g. a segment that is not UTF-8
 /// once percent-decoded).
@@ -32,7 +33,7 @@ where
 
 fn path_rejection(rej: &PathRejection) -> ApiError {
     ApiError::BadRequest {
-        code: "invalid_path",
+        code: ErrorCode::InvalidPath,
         message: format!("the URL path cannot be read: {}", rej.body_text()),
         path: None,
     }
@@ -58,7 +59,7 @@ where
 
 fn query_rejection(rej: &QueryRejection) -> ApiError {
     ApiError::BadRequest {
-        code: "invalid_query",
+        code: ErrorCode::InvalidQuery,
         message: format!("the query string cannot be read: {}", rej.body_text()),
         path: None,
     }

@@ -20,7 +20,7 @@ use crate::figures::{self, FigureError, FigureQuery, Format};
 use crate::spec::Automaton;
 use crate::store::{Store, StoreError};
 use crate::synthesis::{GridKey, GridKind};
-use crate::wire::{self, SimulateRequest, WireError};
+use crate::wire::{self, ErrorCode, SimulateRequest, WireError};
 
 use super::errors::ApiError;
 use super::extract::{Path, Query};
@@ -30,7 +30,9 @@ use super::AppState;
 /// A figure error as the API reports it: 422 `invalid_query` with `path` the parameter's name.
 pub fn figure_error(e: FigureError) -> ApiError {
     match e {
-        FigureError::Query { param, message } => ApiError::Wire(WireError::new("invalid_query", message, Some(param))),
+        FigureError::Query { param, message } => {
+            ApiError::Wire(WireError::new(ErrorCode::InvalidFigureQuery, message, Some(param)))
+        }
         FigureError::Draw(m) => ApiError::Internal(m),
     }
 }

@@ -17,7 +17,8 @@ use crate::jobs::CancelReason;
 use crate::spec::{Automaton, SpecDoc};
 use crate::store::{CancelOutcome, JobStatus, Submission};
 use crate::synthesis::{GridKey, GridKind};
-use crate::wire::{self, BatchRequest, FilterRequest, SimulateRequest, WireError};
+pub use crate::wire::syntax_error;
+use crate::wire::{self, BatchRequest, ErrorCode, FilterRequest, SimulateRequest};
 
 use super::errors::ApiError;
 use super::extract::{Path, Query};
@@ -43,7 +44,9 @@ impl<S: Send + Sync> FromRequest<S> for JsonBody {
         match Bytes::from_request(req, state).await {
             Ok(b) => Ok(JsonBody(b)),
             Err(rej) if rej.status() == StatusCode::PAYLOAD_TOO_LARGE => Err(ApiError::TooLarge { limit }),
-            Err(rej) => Err(ApiError::BadRequest { code: "unreadable_body", message: rej.body_text(), path: None }),
+            Err(rej) => {
+                Err(ApiError::BadRequest { code: ErrorCode::UnreadableBody, message: rej.body_text(), path: None })
+            }
         }
     }
 }
@@ -52,20 +55,10 @@ impl<S: Send + Sync> FromRequest<S> for JsonBody {
 #[derive(Debug, Clone, Copy)]
 pub struct BodyLimit(pub usize);
 
-/// Why `bytes` is not JSON at all, if it is not. Called only after a typed parse failed: a
-/// typed parse may meet a wrong type before it meets the syntax error, and the user should hear
-/// about the syntax first.
-pub fn syntax_error(bytes: &[u8]) -> Option<WireError> {
-    match serde_json::from_slice::<serde::de::IgnoredAny>(bytes) {
-        Ok(_) => None,
-        Err(e) => Some(WireError::new("malformed_json", e.to_string(), Some("/".into()))),
-    }
-}
-
 /// Parses a request body into `T`: 400 `malformed_json` for text that is not JSON, 422 with a
 /// JSON pointer for JSON of the wrong shape.
 pub fn parse_body<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
-    wire::parse_json(bytes).map_err(|e| ApiError::Wire(syntax_error(bytes).unwrap_or(e)))
+    wire::parse_request(bytes).map_err(ApiError::Wire)
 }
 
 /// A JSON response with a status.
@@ -161,7 +154,7 @@ fn parse_param(name: &str, value: Option<&str>, default: i64, max: i64) -> Resul
         Some(v) => match v.parse::<i64>() {
             Ok(n) if (0..=max).contains(&n) => Ok(n),
             _ => Err(ApiError::BadRequest {
-                code: "invalid_query",
+                code: ErrorCode::InvalidQuery,
                 message: format!("`{name}` must be an integer from 0 to {max}, got `{v}`"),
                 path: Some(format!("?{name}")),
             }),
@@ -230,7 +223,7 @@ pub async fn delete_job(State(app): State<AppState>, Path(id): Path<String>) -> 
             Ok(json(StatusCode::OK, &views::job_doc(&job)))
         }
         CancelOutcome::Finished(status) => Err(ApiError::Conflict {
-            code: "already_finished",
+            code: ErrorCode::AlreadyFinished,
             message: format!("job {id} has already finished ({status}); it cannot be cancelled"),
         }),
         CancelOutcome::Requested => {
