@@ -420,6 +420,12 @@ pub fn visited_modes(aut: &Automaton, sim: &SimulateResponse) -> Vec<usize> {
     out
 }
 
+/// The `safe` grid of each of `modes` (the modes a simulation visits): what the simulation figure
+/// draws under the trajectory.
+pub fn safe_grids(aut: &Automaton, modes: &[usize]) -> Vec<GridKey> {
+    modes.iter().map(|&q| GridKey::mode(&aut.modes[q].name, GridKind::Safe)).collect()
+}
+
 fn controller_name(sim: &SimulateResponse) -> String {
     serde_json::to_value(sim.controller).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default()
 }

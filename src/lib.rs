@@ -27,6 +27,7 @@
 //! `synthesis` (Algorithm 1, Theorem 2 checks) -> `filter`, `simulate`. The `store`, `jobs`,
 //! `service` and `cli` layers wrap it.
 
+pub mod app;
 pub mod barrier;
 pub mod cli;
 pub mod demo;

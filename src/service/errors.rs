@@ -9,6 +9,7 @@ use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 
+use crate::app::{AppError, SpecRejection};
 use crate::spec::SpecError;
 use crate::store::{JobStatus, StoreError};
 use crate::wire::{ErrorCode, WireError};
@@ -58,6 +59,28 @@ impl From<StoreError> for ApiError {
 impl From<WireError> for ApiError {
     fn from(e: WireError) -> Self {
         ApiError::Wire(e)
+    }
+}
+
+impl From<AppError> for ApiError {
+    fn from(e: AppError) -> Self {
+        match e {
+            AppError::UnknownAutomaton { id } | AppError::NoSynthesis { id } => {
+                ApiError::NotFound(format!("there is no automaton {id}"))
+            }
+            AppError::NotReady { id, status, error } => ApiError::NotReady { id, status, error },
+            AppError::Store(e) => ApiError::Store(e),
+            AppError::Internal(m) => ApiError::Internal(m),
+        }
+    }
+}
+
+impl From<SpecRejection> for ApiError {
+    fn from(e: SpecRejection) -> Self {
+        match e {
+            SpecRejection::NotJson(w) => ApiError::Wire(w),
+            SpecRejection::Invalid(e) => ApiError::InvalidSpec(e),
+        }
     }
 }
 

@@ -1,7 +1,7 @@
 //! The in-memory safety filters behind `/filter`, `/filter/batch` and `/simulate`.
 //!
-//! Owns: one `Arc<SafetyFilter>` per automaton, built lazily from the store on first use (grids
-//! decoded and verified, gradients built, off the async runtime), kept under a memory budget with
+//! Owns: one `Arc<SafetyFilter>` per automaton, loaded lazily on first use (`app::load_filter`:
+//! grids decoded and verified, gradients built, off the async runtime), kept under a memory budget with
 //! least-recently-used eviction (sizes from `SafetyFilter::bytes`). A hit is a read lock, a hash
 //! lookup and an atomic store: the hot path never awaits and never touches the database. A filter
 //! larger than the whole budget is still served, and kept until another entry needs the room.
@@ -10,9 +10,9 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 
-use crate::filter::{FilterConfig, SafetyFilter};
-use crate::spec::Automaton;
-use crate::store::{decode_synthesis, JobStatus, Store, StoreError};
+use crate::app::load_filter;
+use crate::filter::SafetyFilter;
+use crate::store::Store;
 
 use super::errors::ApiError;
 
@@ -90,36 +90,12 @@ impl FilterCache {
         if let Some(f) = self.lookup(id) {
             return Ok(f);
         }
-        let result = self.load(store, id).await;
+        let result = load_filter(store, id).await.map_err(ApiError::from);
         self.loading.lock().unwrap_or_else(|e| e.into_inner()).remove(id);
         let filter = Arc::new(result?);
         self.counters.loads.fetch_add(1, Ordering::Relaxed);
         self.insert(id, filter.clone());
         Ok(filter)
-    }
-
-    async fn load(&self, store: &Store, id: &str) -> Result<SafetyFilter, ApiError> {
-        let job = store.job_for_automaton(id).await?;
-        match &job {
-            Some(j) if j.status == JobStatus::Succeeded => {}
-            Some(j) => {
-                return Err(ApiError::NotReady { id: id.into(), status: Some(j.status), error: j.error.clone() })
-            }
-            None => {
-                return Err(match store.automaton(id).await? {
-                    None => ApiError::NotFound(format!("there is no automaton {id}")),
-                    Some(_) => ApiError::NotReady { id: id.into(), status: None, error: None },
-                })
-            }
-        }
-        let Some((record, grids, report)) = store.stored_synthesis(id).await? else {
-            return Err(ApiError::NotFound(format!("there is no automaton {id}")));
-        };
-        let id_owned = id.to_string();
-        tokio::task::spawn_blocking(move || build_filter(&id_owned, &record.spec, &grids, &report))
-            .await
-            .map_err(|e| ApiError::Internal(format!("building the filter of {id} panicked: {e}")))?
-            .map_err(ApiError::from)
     }
 
     fn insert(&self, id: &str, filter: Arc<SafetyFilter>) {
@@ -139,17 +115,4 @@ impl FilterCache {
         let stamp = self.clock.fetch_add(1, Ordering::Relaxed);
         entries.insert(id.to_string(), Entry { filter, bytes, last_used: AtomicU64::new(stamp) });
     }
-}
-
-/// Builds a safety filter from a stored spec, grids and report (CPU work: call off the runtime).
-pub fn build_filter(
-    id: &str,
-    spec: &str,
-    grids: &[crate::store::EncodedGrid],
-    report: &str,
-) -> Result<SafetyFilter, StoreError> {
-    let aut = Automaton::from_json(spec.as_bytes())
-        .map_err(|e| StoreError::CorruptRecord { what: format!("the spec of {id}"), reason: e.to_string() })?;
-    let synthesis = decode_synthesis(&aut, id, grids, report)?;
-    Ok(SafetyFilter::new(aut, &synthesis, FilterConfig::default()))
 }

@@ -16,7 +16,6 @@ pub mod openapi;
 pub mod plots;
 pub mod process;
 pub mod routes;
-pub mod views;
 
 use std::future::Future;
 use std::net::SocketAddr;

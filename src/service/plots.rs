@@ -5,8 +5,8 @@
 //! figure needs from the store (decoded and checksum-verified, off the async runtime) and keeping
 //! the decoded grids in a small least-recently-used cache keyed by their checksum (so a dashboard
 //! moving a slider does not decode the same grids again, and a stale entry can never be served),
-//! and answering `image/svg+xml`. The command line's `hycbf plot` loads through the same functions.
-//! It must not draw: composition lives in `figures`, drawing in `plot`.
+//! and answering `image/svg+xml`. Grids are read through `app::checked_grids`, as `hycbf plot`
+//! reads them. It must not draw: composition lives in `figures`, drawing in `plot`.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -16,10 +16,10 @@ use axum::extract::State;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 
+use crate::app::{checked_grids, require_succeeded};
 use crate::figures::{self, FigureError, FigureQuery, Format};
 use crate::spec::Automaton;
-use crate::store::{Store, StoreError};
-use crate::synthesis::{GridKey, GridKind};
+use crate::synthesis::GridKey;
 use crate::wire::{self, ErrorCode, SimulateRequest, WireError};
 
 use super::errors::ApiError;
@@ -43,41 +43,7 @@ pub async fn stored_automaton(app: &AppState, id: &str) -> Result<Automaton, Api
     if let Some(f) = app.filters.lookup(id) {
         return Ok(f.automaton().clone());
     }
-    let record =
-        app.store.automaton(id).await?.ok_or_else(|| ApiError::NotFound(format!("there is no automaton {id}")))?;
-    let owned = id.to_string();
-    tokio::task::spawn_blocking(move || {
-        Automaton::from_json(record.spec.as_bytes()).map_err(|e| {
-            ApiError::Store(StoreError::CorruptRecord { what: format!("the spec of {owned}"), reason: e.to_string() })
-        })
-    })
-    .await
-    .map_err(|e| ApiError::Internal(format!("compiling a stored spec panicked: {e}")))?
-}
-
-/// The values of the grids `keys` of automaton `id`, in order, verified against their checksums
-/// (decoding runs off the async runtime). A grid a succeeded synthesis lacks is `CorruptGrid`.
-pub async fn stored_grids(store: &Store, id: &str, keys: &[GridKey]) -> Result<Vec<Vec<f32>>, StoreError> {
-    Ok(checked_grids(store, id, keys).await?.into_iter().map(|(_, v)| v).collect())
-}
-
-/// As `stored_grids`, each with the checksum it was verified against.
-async fn checked_grids(store: &Store, id: &str, keys: &[GridKey]) -> Result<Vec<(String, Vec<f32>)>, StoreError> {
-    let mut encoded = Vec::with_capacity(keys.len());
-    for key in keys {
-        let g = store.grid(id, key).await?.ok_or_else(|| StoreError::CorruptGrid {
-            automaton: id.to_string(),
-            grid: key.file_stem(),
-            reason: "it is missing".into(),
-        })?;
-        encoded.push(g);
-    }
-    let owned = id.to_string();
-    tokio::task::spawn_blocking(move || -> Result<Vec<(String, Vec<f32>)>, StoreError> {
-        encoded.iter().map(|g| g.decode(&owned).map(|v| (g.meta.checksum.clone(), v.values))).collect()
-    })
-    .await
-    .unwrap_or_else(|e| Err(StoreError::CorruptRecord { what: "grid decoding".into(), reason: e.to_string() }))
+    Ok(crate::app::stored_automaton(&app.store, id).await?)
 }
 
 /// Decoded grids for figures, least recently used out beyond a byte budget. An entry is keyed by
@@ -173,7 +139,7 @@ pub async fn plot_svg(
     Path(id): Path<String>,
     Query(pairs): Query<Vec<(String, String)>>,
 ) -> Result<Response, ApiError> {
-    routes::require_succeeded(&app, &id).await?;
+    require_succeeded(&app.store, &id).await?;
     let q = FigureQuery::from_pairs(&pairs, figures::PLOT_PARAMS).map_err(figure_error)?;
     let aut = stored_automaton(&app, &id).await?;
     let plan = figures::resolve_plot(&aut, &q).map_err(figure_error)?;
@@ -210,7 +176,7 @@ pub async fn simulate(
         .map_err(|e| ApiError::Internal(format!("a simulation panicked: {e}")))??;
     let aut = filter.automaton();
     let visited = figures::visited_modes(aut, &resp);
-    let keys: Vec<GridKey> = visited.iter().map(|&q| GridKey::mode(&aut.modes[q].name, GridKind::Safe)).collect();
+    let keys = figures::safe_grids(aut, &visited);
     let values = cached_grids(&app, &id, &keys).await?;
     let svg = tokio::task::spawn_blocking(move || {
         let safe: Vec<(usize, &[f32])> = visited.iter().copied().zip(values.iter().map(|v| v.as_slice())).collect();
@@ -225,6 +191,7 @@ pub async fn simulate(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::synthesis::GridKind;
 
     #[test]
     fn the_grid_cache_keys_on_the_checksum_and_evicts_the_least_recently_used() {

@@ -11,10 +11,11 @@ use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
+use crate::app::{automaton_view, read_spec, require_succeeded, views};
 use crate::filter::FilterOutput;
 use crate::grid::ValueGrid;
 use crate::jobs::CancelReason;
-use crate::spec::{Automaton, SpecDoc};
+use crate::spec::SpecDoc;
 use crate::store::{CancelOutcome, JobStatus, Submission};
 use crate::synthesis::{GridKey, GridKind};
 pub use crate::wire::syntax_error;
@@ -22,7 +23,6 @@ use crate::wire::{self, BatchRequest, ErrorCode, FilterRequest, SimulateRequest}
 
 use super::errors::ApiError;
 use super::extract::{Path, Query};
-use super::views;
 use super::AppState;
 
 /// A request body declared as JSON, within the size limit (415 and 413 otherwise).
@@ -86,11 +86,7 @@ pub async fn post_automaton(State(app): State<AppState>, body: JsonBody) -> Resu
     // for large bodies.
     let limits = app.config.spec_limits;
     let validate = move || -> Result<(String, SpecDoc), ApiError> {
-        let doc = SpecDoc::from_json(&bytes).map_err(|e| match syntax_error(&bytes) {
-            Some(w) => ApiError::Wire(w),
-            None => ApiError::InvalidSpec(e),
-        })?;
-        let aut = Automaton::validate(doc, &limits).map_err(ApiError::InvalidSpec)?;
+        let aut = read_spec(&bytes, &limits)?;
         Ok((aut.id(), aut.doc))
     };
     let (id, doc) = tokio::task::spawn_blocking(validate)
@@ -173,16 +169,10 @@ pub async fn list_automata(
 }
 
 pub async fn get_automaton(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    let Some(record) = app.store.automaton(&id).await? else {
-        return Err(ApiError::NotFound(format!("there is no automaton {id}")));
-    };
-    let job = app.store.job_for_automaton(&id).await?;
-    let report = match &job {
-        Some(j) if j.status == JobStatus::Succeeded => app.store.report(&id).await?,
-        _ => None,
-    };
-    let doc = views::automaton_doc(&record, job.as_ref(), report.as_deref())?;
-    Ok(json(StatusCode::OK, &doc))
+    match automaton_view(&app.store, &id).await? {
+        Some(doc) => Ok(json(StatusCode::OK, &doc)),
+        None => Err(ApiError::NotFound(format!("there is no automaton {id}"))),
+    }
 }
 
 pub async fn delete_automaton(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
@@ -249,18 +239,6 @@ pub async fn delete_job(State(app): State<AppState>, Path(id): Path<String>) -> 
 // Grids
 // ---------------------------------------------------------------------------------------------
 
-/// 404 or 409 for an automaton whose grids cannot be served.
-pub(crate) async fn require_succeeded(app: &AppState, id: &str) -> Result<(), ApiError> {
-    match app.store.job_for_automaton(id).await? {
-        Some(j) if j.status == JobStatus::Succeeded => Ok(()),
-        Some(j) => Err(ApiError::NotReady { id: id.into(), status: Some(j.status), error: j.error }),
-        None => match app.store.automaton(id).await? {
-            None => Err(ApiError::NotFound(format!("there is no automaton {id}"))),
-            Some(_) => Err(ApiError::NotReady { id: id.into(), status: None, error: None }),
-        },
-    }
-}
-
 pub async fn list_grids(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     grid_listing(&app, &id, |_| true, None).await
 }
@@ -288,7 +266,7 @@ async fn grid_listing(
     keep: impl Fn(&GridKey) -> bool,
     what: Option<String>,
 ) -> Result<Response, ApiError> {
-    require_succeeded(app, id).await?;
+    require_succeeded(&app.store, id).await?;
     let grids: Vec<views::GridDoc> =
         app.store.grid_list(id).await?.iter().filter(|m| keep(&m.key)).map(|m| views::grid_doc(id, m)).collect();
     if let (true, Some(what)) = (grids.is_empty(), what) {
@@ -332,7 +310,7 @@ pub async fn transition_grid(
 }
 
 async fn serve_grid(app: &AppState, id: &str, key: GridKey) -> Result<Response, ApiError> {
-    require_succeeded(app, id).await?;
+    require_succeeded(&app.store, id).await?;
     let Some(encoded) = app.store.grid(id, &key).await? else {
         let what = match &key.to {
             None => format!("mode `{}`", key.mode),

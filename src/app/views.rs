@@ -1,5 +1,8 @@
 //! The JSON documents of automata, jobs and grids, built from store records. The HTTP routes and
 //! the command line (`hycbf synth` prints an automaton as `GET /v1/automata/{id}` does) share them.
+//!
+//! Owns: the shape of those documents and the links in them. It must not read the store: callers
+//! hand it records (`stored::automaton_view` reads the ones an automaton's document needs).
 
 use serde::Serialize;
 use serde_json::Value;

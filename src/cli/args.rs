@@ -1,0 +1,205 @@
+//! The command line's arguments: every command and option, each option with its environment
+//! variable where it has one (clap derive).
+//!
+//! Owns: the names, defaults and help texts of the flags. It must not act on them: `serve` and the
+//! commands read the parsed values.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+use crate::jobs;
+
+/// Switch-aware control barrier functions for hybrid systems.
+#[derive(Debug, Parser)]
+#[command(name = "hycbf", version, about, long_about = None)]
+pub struct Cli {
+    /// The SQLite database file (created if missing).
+    #[arg(long, global = true, env = "HYCBF_DB", default_value = "hycbf.db")]
+    pub db: PathBuf,
+    /// Log filter in tracing's EnvFilter syntax (default: `info` for serve, `warn` otherwise).
+    #[arg(long, global = true, env = "HYCBF_LOG")]
+    pub log: Option<String>,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the HTTP service.
+    Serve(ServeArgs),
+    /// Check a spec and print a one-screen summary (exit 2 with the error and its JSON path).
+    Validate {
+        /// The spec file (JSON).
+        spec: PathBuf,
+    },
+    /// Run a synthesis in this process, store it as a POST would, print the automaton's JSON.
+    Synth {
+        /// The spec file (JSON).
+        spec: PathBuf,
+    },
+    /// Write every grid of an automaton as .npy files and its report as report.json.
+    Export {
+        /// The automaton id.
+        id: String,
+        /// The folder to write into (created if missing).
+        dir: PathBuf,
+    },
+    /// Answer a filter request file (one request, or {"queries": [..]}) as the endpoint would.
+    Filter {
+        id: String,
+        /// The request file (JSON).
+        request: PathBuf,
+    },
+    /// Run a simulate request file as the endpoint would (`--format svg`: the figure).
+    Simulate {
+        id: String,
+        /// The request file (JSON).
+        request: PathBuf,
+        #[command(flatten)]
+        figure: SimulateFigureArgs,
+    },
+    /// Draw a slice of an automaton's grids as SVG, as GET /v1/automata/{id}/plot.svg does.
+    Plot(PlotArgs),
+    /// The paper's two case studies end to end: synthesis, three controllers, a table, plots.
+    Demo {
+        /// Where the plots go.
+        #[arg(long, default_value = "demo-out")]
+        out: PathBuf,
+    },
+    /// Load-test a running server's /filter and /filter/batch (idle, then during a synthesis job).
+    BenchLoad(crate::loadgen::LoadArgs),
+    /// Soak a server (a child `hycbf serve`, or --url): /filter load with synthesis jobs beside it,
+    /// per-minute latencies, resident memory, and a verdict (exit 1 when a check fails).
+    Soak(crate::soak::SoakArgs),
+}
+
+/// `hycbf plot`: the query parameters of `plot.svg` as flags.
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// The automaton id.
+    pub id: String,
+    /// Grids to overlay, comma-separated: MODE.KIND or FROM-TO.KIND (default: every mode's safe).
+    #[arg(long)]
+    pub grids: Option<String>,
+    /// The state along the horizontal axis (name or index; default the first).
+    #[arg(long)]
+    pub x: Option<String>,
+    /// The state along the vertical axis (name or index; default the second).
+    #[arg(long)]
+    pub y: Option<String>,
+    /// Values of the other states, STATE=VALUE,.. (snapped to grid nodes; default mid-range).
+    #[arg(long)]
+    pub at: Option<String>,
+    /// Width in pixels (200 to 4000, default 800).
+    #[arg(long)]
+    pub width: Option<String>,
+    /// Height in pixels (200 to 4000, default 600).
+    #[arg(long)]
+    pub height: Option<String>,
+    /// Write the SVG here instead of standard output.
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+}
+
+/// `hycbf simulate`: what `format`, `x`, `y`, `width`, `height` do on the endpoint.
+#[derive(Debug, Args)]
+pub struct SimulateFigureArgs {
+    /// `json` (the endpoint's answer) or `svg` (the simulation figure).
+    #[arg(long)]
+    pub format: Option<String>,
+    /// The figure's horizontal state (default the first).
+    #[arg(long)]
+    pub x: Option<String>,
+    /// The figure's vertical state (default the second).
+    #[arg(long)]
+    pub y: Option<String>,
+    /// The figure's width in pixels (200 to 4000, default 1000).
+    #[arg(long)]
+    pub width: Option<String>,
+    /// The figure's height in pixels (200 to 4000, default 1200).
+    #[arg(long)]
+    pub height: Option<String>,
+    /// Write the answer here instead of standard output.
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Address to listen on (port 0 picks a free port; the chosen address is printed).
+    #[arg(long, env = "HYCBF_ADDR", default_value = "127.0.0.1:8080")]
+    pub addr: SocketAddr,
+    /// Jobs run at the same time (default: cores minus one, at least one).
+    #[arg(long, env = "HYCBF_WORKERS")]
+    pub workers: Option<usize>,
+    /// Threads the solver uses, shared by running jobs (default: all cores).
+    #[arg(long, env = "HYCBF_SOLVER_THREADS")]
+    pub solver_threads: Option<usize>,
+    /// Scheduling of the solver threads: `idle` (Linux SCHED_IDLE: requests always come first),
+    /// a nice value 1-19, or `normal`.
+    #[arg(long, env = "HYCBF_SOLVER_PRIORITY", default_value = "idle")]
+    pub solver_priority: jobs::SolverPriority,
+    /// Threads answering HTTP requests (default: all cores).
+    #[arg(long, env = "HYCBF_HTTP_THREADS")]
+    pub http_threads: Option<usize>,
+    /// Memory budget for the in-memory safety filters, in MiB (least recently used out).
+    #[arg(long, env = "HYCBF_FILTER_CACHE_MB", default_value_t = 512)]
+    pub filter_cache_mb: usize,
+    /// Largest request body accepted, in bytes (413 beyond).
+    #[arg(long, env = "HYCBF_MAX_BODY_BYTES", default_value_t = 2 << 20)]
+    pub max_body_bytes: usize,
+    /// Most queries in one /filter/batch request (413 beyond).
+    #[arg(long, env = "HYCBF_MAX_BATCH", default_value_t = 10_000)]
+    pub max_batch: usize,
+    /// A running job whose heartbeat is older than this many seconds belongs to a dead process
+    /// and is queued again.
+    #[arg(long, env = "HYCBF_JOB_STALE_SECS", default_value_t = 5)]
+    pub job_stale_secs: u64,
+    /// An API key, `ro:KEY` (read-only) or `rw:KEY` (read-write); repeatable, or comma-separated in
+    /// the environment variable. With any key configured every route but /healthz and the
+    /// dashboard's shell needs `Authorization: Bearer KEY`.
+    #[arg(
+        long = "api-key",
+        value_name = "ro:KEY|rw:KEY",
+        env = "HYCBF_API_KEYS",
+        value_delimiter = ',',
+        hide_env_values = true
+    )]
+    pub api_keys: Vec<String>,
+    /// A file of API keys, one `ro:KEY` or `rw:KEY` per line (`#` starts a comment).
+    #[arg(long, env = "HYCBF_API_KEYS_FILE")]
+    pub api_keys_file: Option<PathBuf>,
+    /// Longest expression in a spec, in characters (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_EXPR_LEN", default_value_t = 4096)]
+    pub max_expr_len: usize,
+    /// Deepest nesting of parentheses, calls and pending operators in an expression (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_EXPR_DEPTH", default_value_t = 100)]
+    pub max_expr_depth: usize,
+    /// Most points in a spec's grid (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_GRID_POINTS", default_value_t = 20_000_000)]
+    pub max_grid_points: u64,
+    /// Most points over all the grids one synthesis stores (422 beyond).
+    #[arg(long, env = "HYCBF_MAX_TOTAL_POINTS", default_value_t = 400_000_000)]
+    pub max_total_points: u64,
+    /// Most jobs waiting for a worker; POST /v1/automata answers 429 beyond and stores nothing.
+    #[arg(long, env = "HYCBF_MAX_QUEUED_JOBS", default_value_t = 100,
+          value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    pub max_queued_jobs: usize,
+    /// Longest a synthesis job may run, in seconds, before it fails with `time_limit` (0: no limit).
+    #[arg(long, env = "HYCBF_MAX_JOB_SECS", default_value_t = 3600)]
+    pub max_job_secs: u64,
+    /// A job interrupted (its process stopped while running it) this many times is failed
+    /// instead of queued again.
+    #[arg(long, env = "HYCBF_JOB_MAX_ATTEMPTS", default_value_t = 5)]
+    pub job_max_attempts: u32,
+    /// Cap on the database file's size in MiB (fractions allowed); a write beyond it fails the
+    /// job with `storage_full`, as a full disk does. Default: no cap.
+    #[arg(long, env = "HYCBF_MAX_DB_MB")]
+    pub max_db_mb: Option<f64>,
+    /// How long a database statement waits for another connection's lock, in milliseconds;
+    /// write transactions are then tried again with back-off.
+    #[arg(long, env = "HYCBF_DB_BUSY_TIMEOUT_MS", default_value_t = 10_000)]
+    pub db_busy_timeout_ms: u64,
+}
