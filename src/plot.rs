@@ -5,6 +5,7 @@
 //! them, time-series panels, titles and legends placed beside the data, never on it. It must not
 //! compute sets, run simulations or know which grids a figure shows: `figures` composes.
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -438,6 +439,38 @@ fn panel_title<'a>(area: &Area<'a>, title: Option<&str>) -> Result<Area<'a>, Str
     }
 }
 
+/// A panel's chart over `x` by `y` with its mesh drawn: the axes labelled `desc` (x, then y), ticks
+/// written by `tick`, grid lines at the major ticks only. `x_label_area` is the height, in pixels,
+/// under the plot for the x ticks and label.
+fn panel_chart<'a, 'b>(
+    area: &'a Area<'b>,
+    x_label_area: u32,
+    (x, y): (std::ops::Range<f64>, std::ops::Range<f64>),
+    desc: (&str, &str),
+) -> Result<ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>, String> {
+    let mut chart = ChartBuilder::on(area)
+        .margin_top(6)
+        .margin_right(14)
+        .margin_left(6)
+        .x_label_area_size(x_label_area)
+        .y_label_area_size(64)
+        .build_cartesian_2d(x, y)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .x_desc(desc.0)
+        .y_desc(desc.1)
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
+        .axis_desc_style((FONT, 14))
+        .label_style((FONT, 12))
+        .bold_line_style(GRID_LINE)
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(draw_err)?;
+    Ok(chart)
+}
+
 /// Draws a slice panel into `area` (no legend: see `slice_legend` and `draw_legend`).
 pub fn draw_slice(area: &Area, view: &SliceView) -> Result<(), String> {
     let area = panel_title(area, view.title)?;
@@ -458,26 +491,7 @@ pub fn draw_slice(area: &Area, view: &SliceView) -> Result<(), String> {
             }
         }
     }
-    let mut chart = ChartBuilder::on(&area)
-        .margin_top(6)
-        .margin_right(14)
-        .margin_left(6)
-        .x_label_area_size(44)
-        .y_label_area_size(64)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(draw_err)?;
-    chart
-        .configure_mesh()
-        .x_desc(view.x_label.as_str())
-        .y_desc(view.y_label.as_str())
-        .x_label_formatter(&|v| tick(*v))
-        .y_label_formatter(&|v| tick(*v))
-        .axis_desc_style((FONT, 14))
-        .label_style((FONT, 12))
-        .bold_line_style(GRID_LINE)
-        .light_line_style(WHITE.mix(0.0))
-        .draw()
-        .map_err(draw_err)?;
+    let mut chart = panel_chart(&area, 44, (x0..x1, y0..y1), (view.x_label.as_str(), view.y_label.as_str()))?;
     for (k, layer) in view.layers.iter().enumerate() {
         let col = colour(k);
         let v = slice.extract(grid, layer.values);
@@ -564,26 +578,7 @@ pub fn draw_time_panel(area: &Area, panel: &TimePanel) -> Result<(), String> {
     let pad = ((y1 - y0) * 0.06).max(1e-9 + y1.abs().max(y0.abs()) * 1e-6);
     let (y0, y1) = (y0 - pad, y1 + pad);
     let t1 = if t1 > t0 { t1 } else { t0 + 1.0 };
-    let mut chart = ChartBuilder::on(&area)
-        .margin_top(6)
-        .margin_right(14)
-        .margin_left(6)
-        .x_label_area_size(40)
-        .y_label_area_size(64)
-        .build_cartesian_2d(t0..t1, y0..y1)
-        .map_err(draw_err)?;
-    chart
-        .configure_mesh()
-        .x_desc("t [s]")
-        .y_desc(panel.y_label)
-        .x_label_formatter(&|v| tick(*v))
-        .y_label_formatter(&|v| tick(*v))
-        .axis_desc_style((FONT, 14))
-        .label_style((FONT, 12))
-        .bold_line_style(GRID_LINE)
-        .light_line_style(WHITE.mix(0.0))
-        .draw()
-        .map_err(draw_err)?;
+    let mut chart = panel_chart(&area, 40, (t0..t1, y0..y1), ("t [s]", panel.y_label))?;
     if panel.zero_line {
         chart
             .draw_series(LineSeries::new(vec![(t0, 0.0), (t1, 0.0)], BLACK.mix(0.6).stroke_width(1)))

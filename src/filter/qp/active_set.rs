@@ -45,27 +45,20 @@ pub(super) fn active_set(p: &BoxQp, m: usize, k: usize, shift: Shift, scale: f64
     let kkt = |lam: &[f64], mu: &[f64]| {
         lam.iter().all(|&l| l >= floor) && (0..m).all(|j| p.lo[j] == p.hi[j] || mu[j] >= floor)
     };
+    // The projection of u_nom onto one active set, with the multipliers of its rows and bounds.
+    let mut project = |bounds: &[Bound], rows: &[usize]| {
+        let (mut x, mut lam, mut mu) = ([0.0; MAX_M], [0.0; MAX_M], [0.0; MAX_M]);
+        let (x_m, lam_s, mu_m) = (&mut x[..m], &mut lam[..rows.len()], &mut mu[..m]);
+        solve_active(&cons, p.lo, p.hi, bounds, rows, p.u_nom, false, &mut work, x_m, lam_s, mu_m)
+            .then_some((x, lam, mu))
+    };
     // Warm start: a few primal active-set steps from u_nom (add the most violated bound or row,
     // release the most negative multiplier) find the usual answer in two or three solves.
     let mut tight = 0;
     for _ in 0..WARM_STEPS {
-        let (mut x, mut lam, mut mu) = ([0.0; MAX_M], [0.0; MAX_M], [0.0; MAX_M]);
-        let solved = solve_active(
-            &cons,
-            p.lo,
-            p.hi,
-            &bounds[..m],
-            &idx[..tight],
-            p.u_nom,
-            false,
-            &mut work,
-            &mut x[..m],
-            &mut lam[..tight],
-            &mut mu[..m],
-        );
-        if !solved {
+        let Some((x, lam, mu)) = project(&bounds[..m], &idx[..tight]) else {
             break;
-        }
+        };
         let mut clamped = x;
         if kkt(&lam[..tight], &mu[..m]) && cons.admissible(p.lo, p.hi, &slop[..m], &mut clamped[..m]) {
             return Some(clamped);
@@ -130,27 +123,15 @@ pub(super) fn active_set(p: &BoxQp, m: usize, k: usize, shift: Shift, scale: f64
                     *slot = i;
                 }
                 loop {
-                    let (mut x, mut lam, mut mu) = ([0.0; MAX_M], [0.0; MAX_M], [0.0; MAX_M]);
-                    let solved = solve_active(
-                        &cons,
-                        p.lo,
-                        p.hi,
-                        &bounds[..m],
-                        &idx[..s],
-                        p.u_nom,
-                        false,
-                        &mut work,
-                        &mut x[..m],
-                        &mut lam[..s],
-                        &mut mu[..m],
-                    );
-                    if solved && cons.admissible(p.lo, p.hi, &slop[..m], &mut x[..m]) {
-                        let d = squared_distance(&x[..m], p.u_nom);
-                        if best.is_none_or(|(best_d, _)| d < best_d) {
-                            if kkt(&lam[..s], &mu[..m]) {
-                                return Some(x);
+                    if let Some((mut x, lam, mu)) = project(&bounds[..m], &idx[..s]) {
+                        if cons.admissible(p.lo, p.hi, &slop[..m], &mut x[..m]) {
+                            let d = squared_distance(&x[..m], p.u_nom);
+                            if best.is_none_or(|(best_d, _)| d < best_d) {
+                                if kkt(&lam[..s], &mu[..m]) {
+                                    return Some(x);
+                                }
+                                best = Some((d, x));
                             }
-                            best = Some((d, x));
                         }
                     }
                     if !next_combination(&mut idx[..s], len) {
