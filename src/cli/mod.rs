@@ -6,9 +6,11 @@
 //! the store, the job runner and the wire layer, so `hycbf synth` stores exactly what a POST and
 //! its job would, and `hycbf filter` prints exactly what the endpoint answers.
 //!
+//! It must not reach into the HTTP layer or answer differently from it: both shells go through
+//! `app` and `wire`.
+//!
 //! The files: `args` (the clap definitions), `serve`, `validate`, `synth` (synth and demo) and
-//! `stored` (export, filter, simulate, plot). Both shells go through `app` and `wire`, so neither
-//! reaches into the other.
+//! `stored` (export, filter, simulate, plot).
 
 mod args;
 mod serve;

@@ -46,13 +46,18 @@ pub async fn stored_automaton(app: &AppState, id: &str) -> Result<Automaton, Api
     Ok(crate::app::stored_automaton(&app.store, id).await?)
 }
 
+/// A cached grid: automaton id, grid name (`GridKey::file_stem`) and checksum.
+type CacheKey = (String, String, String);
+/// The cached grids, each with the clock reading of its last use.
+type CacheEntries = HashMap<CacheKey, (Arc<Vec<f32>>, u64)>;
+
 /// Decoded grids for figures, least recently used out beyond a byte budget. An entry is keyed by
 /// automaton, grid name and checksum: a grid recomputed under the same id never matches an old
 /// entry.
 pub struct GridCache {
     budget: usize,
     clock: AtomicU64,
-    entries: Mutex<HashMap<(String, String, String), (Arc<Vec<f32>>, u64)>>,
+    entries: Mutex<CacheEntries>,
 }
 
 impl GridCache {
@@ -60,7 +65,7 @@ impl GridCache {
         GridCache { budget: budget_bytes, clock: AtomicU64::new(0), entries: Mutex::new(HashMap::new()) }
     }
 
-    fn key(id: &str, grid: &GridKey, checksum: &str) -> (String, String, String) {
+    fn key(id: &str, grid: &GridKey, checksum: &str) -> CacheKey {
         (id.to_string(), grid.file_stem(), checksum.to_string())
     }
 

@@ -23,7 +23,7 @@ impl Compiler<'_> {
     fn explain(&self, e: ExprError, src: &str, path: &str, what: &str) -> SpecError {
         use SpecErrorKind as K;
         let kind = match e.kind {
-            ExprErrorKind::UnknownName if self.controls.iter().any(|c| *c == e.token) => {
+            ExprErrorKind::UnknownName if self.controls.contains(&e.token) => {
                 return SpecError::new(
                     K::ControlInDynamics,
                     path,

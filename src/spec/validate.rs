@@ -183,13 +183,13 @@ fn build_grid(doc: &SpecDoc, limits: &SpecLimits) -> Result<Grid, SpecError> {
         }
     }
     let mut axes = Vec::with_capacity(n);
-    for i in 0..n {
+    for (i, &periodic) in periodic.iter().enumerate() {
         let (lo, hi) = (gd.lo[i], gd.hi[i]);
         if !lo.is_finite() || !hi.is_finite() {
             return Err(SpecError::new(K::NonFinite, format!("/grid/lo/{i}"), "grid bounds must be finite"));
         }
         let points = usize::try_from(gd.points[i]).unwrap_or(usize::MAX);
-        axes.push(Axis { lo, hi, points, periodic: periodic[i] });
+        axes.push(Axis { lo, hi, points, periodic });
     }
     Grid::new(axes, limits.max_grid_points).map_err(|e| match e {
         GridError::TooFewPoints { axis, points } => SpecError::new(
