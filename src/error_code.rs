@@ -2,6 +2,9 @@
 //! status it is answered with. The wire layer, the HTTP layer and the command line name errors by
 //! these codes; the status of every code is written here and nowhere else.
 //!
+//! A failed job is not an HTTP error (the request that reads it succeeds); its `error` starts with
+//! a `JobErrorCode` instead.
+//!
 //! Owns: the list of codes, their names on the wire and their statuses. It must not build messages
 //! or responses: `wire::WireError` and `service::errors` do.
 
@@ -180,6 +183,37 @@ impl ErrorCode {
     }
 }
 
+/// The code that starts the `error` of a failed job (`time_limit: the synthesis ran longer ...`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum JobErrorCode {
+    /// The job ran longer than the server's `--max-job-secs`.
+    TimeLimit,
+    /// The result could not be stored: the disk, or the size cap, has no room.
+    StorageFull,
+    /// The result could not be stored: the database file could not be written.
+    StorageIo,
+    /// The database stayed locked by another writer past every retry.
+    StorageBusy,
+}
+
+impl JobErrorCode {
+    /// The code as the job's `error` starts with it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobErrorCode::TimeLimit => "time_limit",
+            JobErrorCode::StorageFull => "storage_full",
+            JobErrorCode::StorageIo => "storage_io",
+            JobErrorCode::StorageBusy => "storage_busy",
+        }
+    }
+}
+
+impl std::fmt::Display for JobErrorCode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 impl std::fmt::Display for ErrorCode {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.as_str())
@@ -212,5 +246,9 @@ mod tests {
         assert_eq!((ErrorCode::InvalidQuery.http_status(), ErrorCode::InvalidFigureQuery.http_status()), (400, 422));
         assert_eq!(ErrorCode::StorageFull.http_status(), 507);
         assert_eq!(ErrorCode::BatchTooLarge.http_status(), 413);
+        assert_eq!(ErrorCode::StorageFull.as_str(), JobErrorCode::StorageFull.as_str());
+        assert_eq!(ErrorCode::StorageBusy.as_str(), JobErrorCode::StorageBusy.as_str());
+        assert_eq!(JobErrorCode::TimeLimit.to_string(), "time_limit");
+        assert_eq!(JobErrorCode::StorageIo.to_string(), "storage_io");
     }
 }

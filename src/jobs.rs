@@ -17,6 +17,7 @@ use std::time::Duration;
 use tokio::sync::{watch, Notify};
 use tokio::task::JoinHandle;
 
+use crate::error_code::JobErrorCode;
 use crate::spec::{Automaton, SpecLimits};
 use crate::store::{encode_synthesis, ClaimedJob, EncodedSynthesis, Store, StoreError};
 use crate::synthesis::{synthesize, Synthesis, SynthesisError, SynthesisProgress};
@@ -596,8 +597,9 @@ pub async fn execute(
 /// The error of a job stopped by the time limit; starts with its code, `time_limit`.
 pub fn time_limit_message(limit: Duration) -> String {
     format!(
-        "time_limit: the synthesis ran longer than this server's limit of {} s per job and was stopped; \
+        "{}: the synthesis ran longer than this server's limit of {} s per job and was stopped; \
          coarsen the grid or shorten the horizon, or raise the limit (hycbf serve --max-job-secs, HYCBF_MAX_JOB_SECS)",
+        JobErrorCode::TimeLimit,
         limit.as_secs_f64()
     )
 }
@@ -620,7 +622,8 @@ async fn store_result(store: &Store, job: &ClaimedJob, encoded: &EncodedSynthesi
             Ok(JobOutcome::Gone)
         }
         Err(e @ (StoreError::Full { .. } | StoreError::Io { .. })) => {
-            let msg = format!("{}: {e}; POST the spec again to retry", e.storage_code().unwrap_or("storage_error"));
+            let code = e.storage_code().map_or("storage_error", JobErrorCode::as_str);
+            let msg = format!("{code}: {e}; POST the spec again to retry");
             if store.finish_failed(job, &msg).await? {
                 Ok(JobOutcome::Failed(msg))
             } else {

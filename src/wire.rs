@@ -7,7 +7,7 @@
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-pub use crate::error_code::ErrorCode;
+pub use crate::error_code::{ErrorCode, JobErrorCode};
 use crate::expr::{Expr, Scope};
 use crate::filter::qp::QpStatus;
 use crate::filter::{CbfChoice, FilterError, FilterOutput, Query, SafetyFilter};

@@ -6,6 +6,8 @@
 
 use thiserror::Error;
 
+use crate::error_code::JobErrorCode;
+
 /// Why the store could not do what was asked.
 #[derive(Debug, Error)]
 pub enum StoreError {
@@ -40,12 +42,12 @@ pub enum StoreError {
 }
 
 impl StoreError {
-    /// The short code of a storage failure (`storage_full`, `storage_io`, `storage_busy`), if it is one.
-    pub fn storage_code(&self) -> Option<&'static str> {
+    /// The code of a storage failure (`storage_full`, `storage_io`, `storage_busy`), if it is one.
+    pub fn storage_code(&self) -> Option<JobErrorCode> {
         match self {
-            StoreError::Full { .. } => Some("storage_full"),
-            StoreError::Io { .. } => Some("storage_io"),
-            StoreError::Busy { .. } => Some("storage_busy"),
+            StoreError::Full { .. } => Some(JobErrorCode::StorageFull),
+            StoreError::Io { .. } => Some(JobErrorCode::StorageIo),
+            StoreError::Busy { .. } => Some(JobErrorCode::StorageBusy),
             _ => None,
         }
     }

@@ -2,7 +2,7 @@
 //! norms, the scale-aware tolerance, the classification of an answer, the QP's rows (or those of
 //! its stage 2) gathered into caller-provided buffers, the encoding of active sets, combinations.
 //!
-//! Owns: these helpers and the stage-2 shift. It must not solve anything: each method lives in
+//! Owns: these shared pieces and the stage-2 shift. It must not solve anything: each method lives in
 //! its own file.
 
 use super::{tolerance, violation, BoxQp, QpMethod, QpSolution, QpStatus, REL_TOL};
