@@ -27,9 +27,11 @@
 //! `synthesis` (Algorithm 1, Theorem 2 checks) -> `filter`, `simulate`. The `store`, `jobs`,
 //! `service` and `cli` layers wrap it.
 
+pub mod app;
 pub mod barrier;
 pub mod cli;
 pub mod demo;
+pub mod error_code;
 pub mod expr;
 pub mod figures;
 pub mod filter;
@@ -37,6 +39,7 @@ pub mod filter;
 #[doc(hidden)]
 pub mod fuzzing;
 pub mod grid;
+pub mod human;
 pub mod jobs;
 pub mod levelset;
 pub mod loadgen;

@@ -11,17 +11,18 @@ use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
+use crate::app::{automaton_view, read_spec, require_succeeded, views};
 use crate::filter::FilterOutput;
 use crate::grid::ValueGrid;
 use crate::jobs::CancelReason;
-use crate::spec::{Automaton, SpecDoc};
+use crate::spec::SpecDoc;
 use crate::store::{CancelOutcome, JobStatus, Submission};
-use crate::synthesis::{GridKey, MODE_GRIDS, TRANSITION_GRIDS};
-use crate::wire::{self, BatchRequest, FilterRequest, SimulateRequest, WireError};
+use crate::synthesis::{GridKey, GridKind};
+pub use crate::wire::syntax_error;
+use crate::wire::{self, BatchRequest, ErrorCode, FilterRequest, SimulateRequest};
 
 use super::errors::ApiError;
 use super::extract::{Path, Query};
-use super::views;
 use super::AppState;
 
 /// A request body declared as JSON, within the size limit (415 and 413 otherwise).
@@ -43,7 +44,9 @@ impl<S: Send + Sync> FromRequest<S> for JsonBody {
         match Bytes::from_request(req, state).await {
             Ok(b) => Ok(JsonBody(b)),
             Err(rej) if rej.status() == StatusCode::PAYLOAD_TOO_LARGE => Err(ApiError::TooLarge { limit }),
-            Err(rej) => Err(ApiError::BadRequest { code: "unreadable_body", message: rej.body_text(), path: None }),
+            Err(rej) => {
+                Err(ApiError::BadRequest { code: ErrorCode::UnreadableBody, message: rej.body_text(), path: None })
+            }
         }
     }
 }
@@ -52,20 +55,10 @@ impl<S: Send + Sync> FromRequest<S> for JsonBody {
 #[derive(Debug, Clone, Copy)]
 pub struct BodyLimit(pub usize);
 
-/// Why `bytes` is not JSON at all, if it is not. Called only after a typed parse failed: a
-/// typed parse may meet a wrong type before it meets the syntax error, and the user should hear
-/// about the syntax first.
-pub fn syntax_error(bytes: &[u8]) -> Option<WireError> {
-    match serde_json::from_slice::<serde::de::IgnoredAny>(bytes) {
-        Ok(_) => None,
-        Err(e) => Some(WireError::new("malformed_json", e.to_string(), Some("/".into()))),
-    }
-}
-
 /// Parses a request body into `T`: 400 `malformed_json` for text that is not JSON, 422 with a
 /// JSON pointer for JSON of the wrong shape.
 pub fn parse_body<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
-    wire::parse_json(bytes).map_err(|e| ApiError::Wire(syntax_error(bytes).unwrap_or(e)))
+    wire::parse_request(bytes).map_err(ApiError::Wire)
 }
 
 /// A JSON response with a status.
@@ -93,11 +86,7 @@ pub async fn post_automaton(State(app): State<AppState>, body: JsonBody) -> Resu
     // for large bodies.
     let limits = app.config.spec_limits;
     let validate = move || -> Result<(String, SpecDoc), ApiError> {
-        let doc = SpecDoc::from_json(&bytes).map_err(|e| match syntax_error(&bytes) {
-            Some(w) => ApiError::Wire(w),
-            None => ApiError::InvalidSpec(e),
-        })?;
-        let aut = Automaton::validate(doc, &limits).map_err(ApiError::InvalidSpec)?;
+        let aut = read_spec(&bytes, &limits)?;
         Ok((aut.id(), aut.doc))
     };
     let (id, doc) = tokio::task::spawn_blocking(validate)
@@ -161,7 +150,7 @@ fn parse_param(name: &str, value: Option<&str>, default: i64, max: i64) -> Resul
         Some(v) => match v.parse::<i64>() {
             Ok(n) if (0..=max).contains(&n) => Ok(n),
             _ => Err(ApiError::BadRequest {
-                code: "invalid_query",
+                code: ErrorCode::InvalidQuery,
                 message: format!("`{name}` must be an integer from 0 to {max}, got `{v}`"),
                 path: Some(format!("?{name}")),
             }),
@@ -180,16 +169,10 @@ pub async fn list_automata(
 }
 
 pub async fn get_automaton(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    let Some(record) = app.store.automaton(&id).await? else {
-        return Err(ApiError::NotFound(format!("there is no automaton {id}")));
-    };
-    let job = app.store.job_for_automaton(&id).await?;
-    let report = match &job {
-        Some(j) if j.status == JobStatus::Succeeded => app.store.report(&id).await?,
-        _ => None,
-    };
-    let doc = views::automaton_doc(&record, job.as_ref(), report.as_deref())?;
-    Ok(json(StatusCode::OK, &doc))
+    match automaton_view(&app.store, &id).await? {
+        Some(doc) => Ok(json(StatusCode::OK, &doc)),
+        None => Err(ApiError::NotFound(format!("there is no automaton {id}"))),
+    }
 }
 
 pub async fn delete_automaton(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
@@ -230,7 +213,7 @@ pub async fn delete_job(State(app): State<AppState>, Path(id): Path<String>) -> 
             Ok(json(StatusCode::OK, &views::job_doc(&job)))
         }
         CancelOutcome::Finished(status) => Err(ApiError::Conflict {
-            code: "already_finished",
+            code: ErrorCode::AlreadyFinished,
             message: format!("job {id} has already finished ({status}); it cannot be cancelled"),
         }),
         CancelOutcome::Requested => {
@@ -255,18 +238,6 @@ pub async fn delete_job(State(app): State<AppState>, Path(id): Path<String>) -> 
 // ---------------------------------------------------------------------------------------------
 // Grids
 // ---------------------------------------------------------------------------------------------
-
-/// 404 or 409 for an automaton whose grids cannot be served.
-pub(crate) async fn require_succeeded(app: &AppState, id: &str) -> Result<(), ApiError> {
-    match app.store.job_for_automaton(id).await? {
-        Some(j) if j.status == JobStatus::Succeeded => Ok(()),
-        Some(j) => Err(ApiError::NotReady { id: id.into(), status: Some(j.status), error: j.error }),
-        None => match app.store.automaton(id).await? {
-            None => Err(ApiError::NotFound(format!("there is no automaton {id}"))),
-            Some(_) => Err(ApiError::NotReady { id: id.into(), status: None, error: None }),
-        },
-    }
-}
 
 pub async fn list_grids(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     grid_listing(&app, &id, |_| true, None).await
@@ -295,7 +266,7 @@ async fn grid_listing(
     keep: impl Fn(&GridKey) -> bool,
     what: Option<String>,
 ) -> Result<Response, ApiError> {
-    require_succeeded(app, id).await?;
+    require_succeeded(&app.store, id).await?;
     let grids: Vec<views::GridDoc> =
         app.store.grid_list(id).await?.iter().filter(|m| keep(&m.key)).map(|m| views::grid_doc(id, m)).collect();
     if let (true, Some(what)) = (grids.is_empty(), what) {
@@ -314,13 +285,13 @@ pub async fn mode_grid(
     State(app): State<AppState>,
     Path((id, mode, kind)): Path<(String, String, String)>,
 ) -> Result<Response, ApiError> {
-    let kind = strip_npy(&kind);
-    if !MODE_GRIDS.contains(&kind) {
+    let name = strip_npy(&kind);
+    let Some(kind) = GridKind::parse_mode(name) else {
         return Err(ApiError::NotFound(format!(
-            "there is no mode grid `{kind}`; a mode has {}",
-            MODE_GRIDS.join(", ")
+            "there is no mode grid `{name}`; a mode has {}",
+            GridKind::list(&GridKind::MODE)
         )));
-    }
+    };
     serve_grid(&app, &id, GridKey::mode(&mode, kind)).await
 }
 
@@ -328,18 +299,18 @@ pub async fn transition_grid(
     State(app): State<AppState>,
     Path((id, from, to, kind)): Path<(String, String, String, String)>,
 ) -> Result<Response, ApiError> {
-    let kind = strip_npy(&kind);
-    if !TRANSITION_GRIDS.contains(&kind) {
+    let name = strip_npy(&kind);
+    let Some(kind) = GridKind::parse_transition(name) else {
         return Err(ApiError::NotFound(format!(
-            "there is no transition grid `{kind}`; a transition has {}",
-            TRANSITION_GRIDS.join(", ")
+            "there is no transition grid `{name}`; a transition has {}",
+            GridKind::list(&GridKind::TRANSITION)
         )));
-    }
+    };
     serve_grid(&app, &id, GridKey::transition(&from, &to, kind)).await
 }
 
 async fn serve_grid(app: &AppState, id: &str, key: GridKey) -> Result<Response, ApiError> {
-    require_succeeded(app, id).await?;
+    require_succeeded(&app.store, id).await?;
     let Some(encoded) = app.store.grid(id, &key).await? else {
         let what = match &key.to {
             None => format!("mode `{}`", key.mode),
