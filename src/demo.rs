@@ -16,10 +16,10 @@ use crate::synthesis::GridKey;
 use crate::synthesis::Synthesis;
 use crate::wire::{self, ControllerDoc, SimulateRequest, SimulateResponse};
 
-/// The ACC example, as shipped in `api/examples/acc.json`.
-pub const ACC_SPEC: &str = include_str!("../api/examples/acc.json");
-/// The Dubins example, as shipped in `api/examples/dubins.json`.
-pub const DUBINS_SPEC: &str = include_str!("../api/examples/dubins.json");
+/// The ACC example (`crate::examples::ACC`).
+pub const ACC_SPEC: &str = crate::examples::ACC;
+/// The Dubins example (`crate::examples::DUBINS`).
+pub const DUBINS_SPEC: &str = crate::examples::DUBINS;
 
 /// The ACC scenario: on dry road at p = 0, faster than the lead car, nominally cruising to 30 m/s;
 /// ice from p = 100 m. Stops at p = 150 m.

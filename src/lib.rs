@@ -30,6 +30,7 @@
 pub mod barrier;
 pub mod cli;
 pub mod demo;
+pub mod examples;
 pub mod expr;
 pub mod figures;
 pub mod filter;

@@ -52,16 +52,8 @@ static ASSETS: &[Asset] = &[
         content_type: "image/svg+xml",
         bytes: include_bytes!("../../assets/dashboard/favicon.svg"),
     },
-    Asset {
-        name: "example-acc.json",
-        content_type: "application/json",
-        bytes: include_bytes!("../../api/examples/acc.json"),
-    },
-    Asset {
-        name: "example-dubins.json",
-        content_type: "application/json",
-        bytes: include_bytes!("../../api/examples/dubins.json"),
-    },
+    Asset { name: "example-acc.json", content_type: "application/json", bytes: crate::examples::ACC.as_bytes() },
+    Asset { name: "example-dubins.json", content_type: "application/json", bytes: crate::examples::DUBINS.as_bytes() },
 ];
 
 /// The strong ETag of every asset, computed once (a quoted SHA-256 prefix of its bytes).

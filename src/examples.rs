@@ -1,0 +1,12 @@
+//! The two example specs of `api/examples/`, embedded once in the library.
+//!
+//! Owns: the text of the adaptive-cruise-control example (`acc.json`, dry road then ice) and of the
+//! extended Dubins car (`dubins.json`, dry then wet ground), as the repository ships them. The demo,
+//! the dashboard's example files and the tests read them from here. It must not change or
+//! validate them: that is the spec module's work, on whatever text it is given.
+
+/// The ACC example, `api/examples/acc.json`.
+pub const ACC: &str = include_str!("../api/examples/acc.json");
+
+/// The Dubins example, `api/examples/dubins.json`.
+pub const DUBINS: &str = include_str!("../api/examples/dubins.json");
