@@ -7,12 +7,13 @@ use criterion::{black_box, criterion_group, Criterion};
 use hycbf::filter::qp::{self, BoxQp};
 use hycbf::filter::{CbfChoice, FilterOutput, Query};
 use hycbf::{synthesize, Automaton, FilterConfig, SafetyFilter};
+use hycbf_testkit::stats::percentile;
 use serde_json::{json, Value};
 
 /// The ACC example with up to three road surfaces after the dry one, so that a query in `dry`
 /// carries one to three refined CBFs.
 fn acc_with_surfaces(k: usize) -> SafetyFilter {
-    let mut spec: Value = serde_json::from_str(hycbf::demo::ACC_SPEC).unwrap();
+    let mut spec: Value = serde_json::from_str(hycbf::examples::ACC).unwrap();
     let ice = spec["modes"][1].clone();
     let surfaces = [("ice", "ci", "p - 100"), ("wet", "cw", "p - 60"), ("snow", "cs", "p - 80")];
     spec["params"]["cw"] = json!(0.2);
@@ -82,7 +83,7 @@ fn percentiles() {
             ns.push(t.elapsed().as_nanos() as u64);
         }
         ns.sort_unstable();
-        let at = |p: f64| ns[((ns.len() as f64 - 1.0) * p) as usize];
+        let at = |p: f64| percentile(&ns, p).expect("200,000 samples");
         println!(
             "filter/acc_m1_constraints{k} single queries: p50 {} ns, p99 {} ns, p99.9 {} ns",
             at(0.5),

@@ -34,9 +34,6 @@ pub mod examples;
 pub mod expr;
 pub mod figures;
 pub mod filter;
-/// Fuzz entry points shared by `fuzz/` and `tests/fuzz_corpus.rs` (not part of the API).
-#[doc(hidden)]
-pub mod fuzzing;
 pub mod grid;
 pub mod jobs;
 pub mod levelset;

@@ -1,9 +1,7 @@
-//! The HTTP service against a real server (tests/common/inprocess.rs): bound to a random loopback
+//! The HTTP service against a real server (the in-process server of hycbf-testkit): bound to a random loopback
 //! port, on a temporary SQLite file, driven with reqwest. Small specs keep the syntheses fast in the
 //! test profile; jobs whose timing matters (gated, slow, panicking) use the injected synthesizer,
 //! chosen by spec name.
-
-mod common;
 
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -13,8 +11,8 @@ use hycbf::ValueGrid;
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
 
-use common::inprocess::{Server, TestSynth};
-use common::{err_code, small_acc};
+use hycbf_testkit::fixtures::small_acc;
+use hycbf_testkit::server::{err_code, Server, TestSynth};
 
 /// An edit that breaks a spec.
 type Edit = Box<dyn Fn(&mut Value)>;

@@ -4,7 +4,9 @@
 
 mod common;
 
-use common::{err_code, serve_refused, small_acc, ServerProcess};
+use common::BIN;
+use hycbf_testkit::fixtures::small_acc;
+use hycbf_testkit::server::{err_code, serve_refused, ServerProcess};
 use reqwest::Method;
 use serde_json::json;
 
@@ -22,7 +24,7 @@ fn assert_401(status: u16, headers: &reqwest::header::HeaderMap, body: &serde_js
 async fn keys_from_flags_guard_every_route_and_never_reach_the_log() {
     let ro_flag = format!("ro:{RO}");
     let rw_flag = format!("rw:{RW}");
-    let s = ServerProcess::start(&["--api-key", &ro_flag, "--api-key", &rw_flag, "--log", "debug"], &[]).await;
+    let s = ServerProcess::start(BIN, &["--api-key", &ro_flag, "--api-key", &rw_flag, "--log", "debug"], &[]).await;
 
     // Open routes.
     let (st, _, h) = s.call(Method::GET, "/healthz", None, None).await;
@@ -112,7 +114,7 @@ async fn keys_from_flags_guard_every_route_and_never_reach_the_log() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn keys_from_the_environment() {
     let keys = format!("ro:{RO},rw:{RW}");
-    let s = ServerProcess::start(&[], &[("HYCBF_API_KEYS", &keys)]).await;
+    let s = ServerProcess::start(BIN, &[], &[("HYCBF_API_KEYS", &keys)]).await;
     let (st, h, b) = s.call(Method::GET, "/v1/automata", None, None).await;
     assert_401(st, &h, &b, "no key");
     let (st, _, _) = s.call(Method::GET, "/v1/automata", Some(RO), None).await;
@@ -131,7 +133,7 @@ async fn keys_from_a_file_by_flag_and_by_environment() {
     std::fs::write(&file, format!("# hycbf keys\n\nro:{RO}\n   rw:{RW}   \n")).unwrap();
     let path = file.to_str().unwrap();
     for (args, envs) in [(vec!["--api-keys-file", path], vec![]), (vec![], vec![("HYCBF_API_KEYS_FILE", path)])] {
-        let s = ServerProcess::start(&args, &envs).await;
+        let s = ServerProcess::start(BIN, &args, &envs).await;
         let (st, h, b) = s.call(Method::GET, "/v1/automata", Some("rw-key-fedcba987654321"), None).await;
         assert_401(st, &h, &b, "a key one character short");
         let (st, _, _) = s.call(Method::GET, "/v1/automata", Some(RO), None).await;
@@ -150,33 +152,33 @@ fn bad_keys_stop_the_server_at_start_up_naming_the_place() {
     let secret = "admin-secret-that-is-long";
     std::fs::write(&file, format!("# keys\nro:{RO}\n{secret}\n")).unwrap();
     let path = file.to_str().unwrap();
-    let (status, err) = serve_refused(&["--api-keys-file", path], &[]);
+    let (status, err) = serve_refused(BIN, &["--api-keys-file", path], &[]);
     assert!(!status.success());
     assert!(err.contains(&format!("{path} line 3")), "{err}");
     assert!(err.contains("expected `ro:KEY` or `rw:KEY`"), "{err}");
     assert!(!err.contains(secret), "the line's text is not echoed: {err}");
 
     std::fs::write(&file, "rw:short\n").unwrap();
-    let (status, err) = serve_refused(&[], &[("HYCBF_API_KEYS_FILE", path)]);
+    let (status, err) = serve_refused(BIN, &[], &[("HYCBF_API_KEYS_FILE", path)]);
     assert!(!status.success());
     assert!(err.contains("line 1") && err.contains("at least 16"), "{err}");
 
     std::fs::write(&file, "# nothing but a comment\n\n").unwrap();
-    let (status, err) = serve_refused(&["--api-keys-file", path], &[]);
+    let (status, err) = serve_refused(BIN, &["--api-keys-file", path], &[]);
     assert!(!status.success());
     assert!(err.contains("holds no keys"), "{err}");
 
     let missing = dir.path().join("missing");
-    let (status, err) = serve_refused(&["--api-keys-file", missing.to_str().unwrap()], &[]);
+    let (status, err) = serve_refused(BIN, &["--api-keys-file", missing.to_str().unwrap()], &[]);
     assert!(!status.success());
     assert!(err.contains("cannot read the API key file"), "{err}");
 
     for (entry, mention) in [("rw:", "empty"), ("ro:too-short", "at least 16"), ("admin:0123456789abcdef0", "expected")]
     {
-        let (status, err) = serve_refused(&["--api-key", entry], &[]);
+        let (status, err) = serve_refused(BIN, &["--api-key", entry], &[]);
         assert!(!status.success(), "{entry}");
         assert!(err.contains(mention) && err.contains("entry 1"), "{entry}: {err}");
-        let (status, err) = serve_refused(&[], &[("HYCBF_API_KEYS", &format!("ro:{RO},{entry}"))]);
+        let (status, err) = serve_refused(BIN, &[], &[("HYCBF_API_KEYS", &format!("ro:{RO},{entry}"))]);
         assert!(!status.success(), "{entry}");
         assert!(err.contains(mention) && err.contains("entry 2"), "{entry} from the environment: {err}");
     }
@@ -185,16 +187,16 @@ fn bad_keys_stop_the_server_at_start_up_naming_the_place() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_open_server_beyond_loopback_is_warned_about() {
     let warning = "without API keys";
-    let open = ServerProcess::start(&["--addr", "0.0.0.0:0"], &[]).await;
+    let open = ServerProcess::start(BIN, &["--addr", "0.0.0.0:0"], &[]).await;
     let log = open.stderr();
     assert!(log.contains(warning) && log.contains("WARN"), "{log}");
     drop(open);
 
-    let guarded = ServerProcess::start(&["--addr", "0.0.0.0:0", "--api-key", &format!("rw:{RW}")], &[]).await;
+    let guarded = ServerProcess::start(BIN, &["--addr", "0.0.0.0:0", "--api-key", &format!("rw:{RW}")], &[]).await;
     assert!(!guarded.stderr().contains(warning), "{}", guarded.stderr());
     drop(guarded);
 
-    let local = ServerProcess::start(&[], &[]).await;
+    let local = ServerProcess::start(BIN, &[], &[]).await;
     let log = local.stderr();
     assert!(log.contains("hycbf serving") && !log.contains(warning), "{log}");
 }

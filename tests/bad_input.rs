@@ -14,7 +14,9 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use common::{small_acc, ServerProcess};
+use common::BIN;
+use hycbf_testkit::fixtures::small_acc;
+use hycbf_testkit::server::ServerProcess;
 use reqwest::Method;
 use serde_json::{json, Value};
 
@@ -789,7 +791,7 @@ fn cases(id: &str) -> Vec<Case> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_requests_get_4xx_with_a_code_a_message_and_a_path() {
-    let s = ServerProcess::start(&[], &[]).await;
+    let s = ServerProcess::start(BIN, &[], &[]).await;
     let id = s.synthesised(&small_acc("bad-input-base"), None).await;
     let good_q = json!({"mode": "dry", "state": [20, 22.5, 60], "u_nom": [3000]});
     // Warm up: every route once, so that lazily built state (the filter cache) is in the baseline.

@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 use hycbf::ValueGrid;
 use serde_json::{json, Value};
 
-use common::{hycbf, small_acc, text, write_json};
+use common::{hycbf, text};
+use hycbf_testkit::fixtures::{small_acc, write_json};
 
 fn example(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("api/examples").join(name)

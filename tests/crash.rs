@@ -6,52 +6,31 @@
 //!
 //! The random schedule is seeded: the seed is printed, `HYCBF_CRASH_SEED=N` repeats it.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use hycbf::jobs::{self, CancelToken, JobOutcome};
+use hycbf::montecarlo::SplitMix64;
 use hycbf::spec::Automaton;
 use hycbf::store::{JobStatus, Store, StoreError, StoreOptions};
 use hycbf::ValueGrid;
-use serde_json::{json, Value};
+use hycbf_testkit::fixtures::acc;
+use hycbf_testkit::server::{ChildServer, Serve, Stderr};
+use serde_json::Value;
 use sha2::{Digest, Sha256};
 
 const BIN: &str = env!("CARGO_BIN_EXE_hycbf");
-const ACC: &str = include_str!("../api/examples/acc.json");
-
-/// The ACC example on a smaller grid; `horizon` varies the content id.
-fn acc(name: &str, points: [usize; 3], horizon: f64) -> Value {
-    let mut v: Value = serde_json::from_str(ACC).unwrap();
-    v["name"] = json!(name);
-    v["grid"]["points"] = json!(points);
-    v["solver"]["horizon"] = json!(horizon);
-    v
-}
 
 /// A job of about half a second to a few seconds in the dev profile (0.7 s on an idle core).
 fn medium(k: usize) -> Value {
     acc(&format!("crash-{k}"), [31, 41, 41], 6.0 + 0.25 * k as f64)
 }
 
-/// SplitMix64: a small seeded generator, so a failing schedule can be replayed.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in `lo..hi`.
-    fn range(&mut self, lo: u64, hi: u64) -> u64 {
-        lo + self.next() % (hi - lo).max(1)
-    }
+/// Uniform in `lo..hi` from the seeded generator, so a failing schedule can be replayed.
+fn range(rng: &mut SplitMix64, lo: u64, hi: u64) -> u64 {
+    lo + rng.next_u64() % (hi - lo).max(1)
 }
 
 fn seed() -> u64 {
@@ -61,79 +40,36 @@ fn seed() -> u64 {
     }
 }
 
-/// A server process on a database file; its log is appended to `log`.
-struct Proc {
-    child: Child,
-    base: String,
+/// A server process on a database file, its log appended to `log`: the test kit's harness with
+/// the crash tests' flags (a killed server's jobs are reclaimed after a second, and never failed
+/// for their number of attempts).
+async fn start(db: &Path, log: &Path, extra: &[&str]) -> ChildServer {
+    let srv = Serve::new(BIN)
+        .db(db)
+        .clear_hycbf_env()
+        .args(["--solver-priority", "normal", "--solver-threads", "2"])
+        .args(["--job-stale-secs", "1", "--job-max-attempts", "1000"])
+        .args(extra)
+        .env("HYCBF_LOG", "info,sqlx=warn,tower_http=warn")
+        .stderr(Stderr::Append(log.to_path_buf()))
+        .startup_timeout(Duration::from_secs(30))
+        .spawn()
+        .unwrap_or_else(|e| panic!("{e}; log:\n{}", tail(log)));
+    if let Err(e) = srv.wait_healthy(Duration::from_secs(30)).await {
+        panic!("{e}; log:\n{}", tail(log));
+    }
+    srv
 }
 
-impl Proc {
-    async fn start(db: &Path, log: &Path, extra: &[&str]) -> Proc {
-        let log_file = std::fs::OpenOptions::new().create(true).append(true).open(log).unwrap();
-        let mut child = Command::new(BIN)
-            .arg("--db")
-            .arg(db)
-            .args(["serve", "--addr", "127.0.0.1:0", "--solver-priority", "normal", "--solver-threads", "2"])
-            .args(["--job-stale-secs", "1", "--job-max-attempts", "1000"])
-            .args(extra)
-            .env("HYCBF_LOG", "info,sqlx=warn,tower_http=warn")
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(log_file)
-            .spawn()
-            .expect("the binary starts");
-        let stdout = child.stdout.take().unwrap();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            let mut r = BufReader::new(stdout);
-            let mut line = String::new();
-            let _ = r.read_line(&mut line);
-            let _ = tx.send(line);
-            let _ = std::io::copy(&mut r, &mut std::io::sink());
-        });
-        let line =
-            rx.recv_timeout(Duration::from_secs(30)).unwrap_or_else(|_| panic!("no address; log:\n{}", tail(log)));
-        let base = line
-            .trim()
-            .strip_prefix("hycbf listening on ")
-            .unwrap_or_else(|| panic!("unexpected first line {line:?}; log:\n{}", tail(log)))
-            .to_string();
-        let p = Proc { child, base };
-        let client = client();
-        let started = Instant::now();
-        while client.get(format!("{}/healthz", p.base)).send().await.map(|r| r.status() != 200).unwrap_or(true) {
-            assert!(started.elapsed() < Duration::from_secs(30), "the server did not come up; log:\n{}", tail(log));
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        p
-    }
-
-    /// SIGKILL: no shutdown code runs.
-    fn kill(mut self) {
-        self.child.kill().unwrap();
-        self.child.wait().unwrap();
-    }
-
-    /// SIGTERM and wait for the graceful shutdown.
-    fn stop(mut self) {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe {
-            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
-        }
-        let status = self.child.wait().unwrap();
-        assert!(status.success(), "graceful shutdown exits 0, got {status}");
-    }
-
-    fn url(&self, path: &str) -> String {
-        format!("{}{path}", self.base)
-    }
+/// SIGKILL: no shutdown code runs.
+fn kill(mut srv: ChildServer) {
+    srv.kill().unwrap();
 }
 
-impl Drop for Proc {
-    /// A failing test must not leave its server running (it would keep the files open).
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+/// SIGTERM and wait for the graceful shutdown.
+fn stop(mut srv: ChildServer) {
+    if let Err(e) = srv.stop(Duration::from_secs(120)) {
+        panic!("graceful shutdown exits 0, got {e}");
     }
 }
 
@@ -160,7 +96,7 @@ struct Acked {
     job_id: String,
 }
 
-async fn submit(c: &reqwest::Client, srv: &Proc, spec: &Value) -> Acked {
+async fn submit(c: &reqwest::Client, srv: &ChildServer, spec: &Value) -> Acked {
     let r = c.post(srv.url("/v1/automata")).json(spec).send().await.unwrap();
     let status = r.status().as_u16();
     let body: Value = r.json().await.unwrap();
@@ -169,7 +105,7 @@ async fn submit(c: &reqwest::Client, srv: &Proc, spec: &Value) -> Acked {
 }
 
 /// Polls every job until all have succeeded; panics on a failed or cancelled one.
-async fn wait_all_succeeded(c: &reqwest::Client, srv: &Proc, acked: &[Acked], limit: Duration, log: &Path) {
+async fn wait_all_succeeded(c: &reqwest::Client, srv: &ChildServer, acked: &[Acked], limit: Duration, log: &Path) {
     let started = Instant::now();
     loop {
         let mut pending = 0;
@@ -191,7 +127,7 @@ async fn wait_all_succeeded(c: &reqwest::Client, srv: &Proc, acked: &[Acked], li
 }
 
 /// Downloads every grid of the automaton, checks its checksum; returns how many.
-async fn download_and_verify(c: &reqwest::Client, srv: &Proc, id: &str) -> usize {
+async fn download_and_verify(c: &reqwest::Client, srv: &ChildServer, id: &str) -> usize {
     let (s, list) = get_json(c, &srv.url(&format!("/v1/automata/{id}/grids"))).await;
     assert_eq!(s, 200, "{list}");
     let grids = list["grids"].as_array().unwrap();
@@ -256,7 +192,7 @@ struct KillStats {
 }
 
 /// The stage of every unfinished job: (job id, status, stage, attempts).
-async fn snapshot(c: &reqwest::Client, srv: &Proc, acked: &[Acked]) -> Vec<(String, String, String, i64)> {
+async fn snapshot(c: &reqwest::Client, srv: &ChildServer, acked: &[Acked]) -> Vec<(String, String, String, i64)> {
     let mut out = Vec::new();
     for a in acked {
         let Ok(r) = c.get(srv.url(&format!("/v1/jobs/{}", a.job_id))).send().await else { continue };
@@ -279,13 +215,13 @@ fn is_storing(stage: &str) -> bool {
 async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once() {
     let seed = seed();
     println!("crash test seed {seed} (HYCBF_CRASH_SEED={seed} replays the schedule)");
-    let mut rng = Rng(seed);
+    let mut rng = SplitMix64::new(seed);
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("crash.db");
     let log = dir.path().join("server.log");
     let c = client();
     let workers = ["--workers", "2"];
-    let mut srv = Proc::start(&db, &log, &workers).await;
+    let mut srv = start(&db, &log, &workers).await;
     let mut acked = Vec::new();
     let mut next = 0;
     for _ in 0..4 {
@@ -307,10 +243,10 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once() {
                 next += 1;
             }
         }
-        let at_kill = match rng.range(0, 3) {
+        let at_kill = match range(&mut rng, 0, 3) {
             // A random moment after the start.
             0 => {
-                tokio::time::sleep(Duration::from_millis(rng.range(20, 1500))).await;
+                tokio::time::sleep(Duration::from_millis(range(&mut rng, 20, 1500))).await;
                 snapshot(&c, &srv, &acked).await
             }
             // The moment a result is being encoded or written.
@@ -334,11 +270,11 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once() {
                     }
                     tokio::time::sleep(Duration::from_millis(20)).await;
                 }
-                tokio::time::sleep(Duration::from_millis(rng.range(0, 400))).await;
+                tokio::time::sleep(Duration::from_millis(range(&mut rng, 0, 400))).await;
                 snapshot(&c, &srv, &acked).await
             }
         };
-        srv.kill();
+        kill(srv);
         stats.kills += 1;
         let running: Vec<_> = at_kill.iter().filter(|j| j.1 == "running").collect();
         if let Some(j) = running.iter().find(|j| is_storing(&j.2)) {
@@ -349,7 +285,7 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once() {
         } else {
             stats.solving += 1;
         }
-        srv = Proc::start(&db, &log, &workers).await;
+        srv = start(&db, &log, &workers).await;
     }
     assert!(stats.kills >= 20, "only {} kills in the time allowed: {stats:?}", stats.kills);
 
@@ -370,7 +306,7 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once() {
     }
     let (_, health) = get_json(&c, &srv.url("/healthz")).await;
     assert_eq!(health["status"], "ok", "{health}");
-    srv.stop();
+    stop(srv);
     let (verified, completions) = audit(&db, &acked).await;
     assert_eq!(completions, acked.len(), "one completion per job");
     assert_eq!(verified, downloaded, "the store holds exactly the grids served");
@@ -398,12 +334,12 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once() {
 async fn sigkill_during_posts_loses_no_acknowledged_job() {
     let base = seed();
     println!("POST crash test seed {base} (HYCBF_CRASH_SEED={base} replays it)");
-    let mut rng = Rng(base ^ 0x5eed);
+    let mut rng = SplitMix64::new(base ^ 0x5eed);
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("posts.db");
     let log = dir.path().join("server.log");
     let c = client();
-    let mut srv = Proc::start(&db, &log, &["--workers", "1"]).await;
+    let mut srv = start(&db, &log, &["--workers", "1"]).await;
     let acked: Arc<Mutex<Vec<Acked>>> = Arc::new(Mutex::new(Vec::new()));
     let mut unanswered = 0usize;
     let rounds = 10;
@@ -439,12 +375,12 @@ async fn sigkill_during_posts_loses_no_acknowledged_job() {
                 })
             })
             .collect();
-        tokio::time::sleep(Duration::from_millis(rng.range(5, 120))).await;
-        srv.kill();
+        tokio::time::sleep(Duration::from_millis(range(&mut rng, 5, 120))).await;
+        kill(srv);
         for p in posters {
             unanswered += p.await.unwrap();
         }
-        srv = Proc::start(&db, &log, &["--workers", "1"]).await;
+        srv = start(&db, &log, &["--workers", "1"]).await;
     }
     let acked = acked.lock().unwrap().clone();
     assert!(!acked.is_empty(), "some POSTs were answered");
@@ -454,7 +390,7 @@ async fn sigkill_during_posts_loses_no_acknowledged_job() {
         assert_eq!(s, 200, "acknowledged job {} must survive: {j}", a.job_id);
     }
     wait_all_succeeded(&c, &srv, &acked, Duration::from_secs(120), &log).await;
-    srv.stop();
+    stop(srv);
     // Unacknowledged POSTs may or may not have been stored; whatever was stored is whole.
     let store = Store::open(&db).await.unwrap();
     let (_, stored) = store.list_automata(10_000, 0).await.unwrap();
@@ -605,7 +541,7 @@ async fn full_database_scenario(
     let big = acc("full-big", [31, 41, 41], 6.0);
     let small = acc("full-small", [8, 11, 11], 2.5);
     let cap: Vec<&str> = capped.iter().map(|s| s.as_str()).collect();
-    let srv = Proc::start(db, log, &cap).await;
+    let srv = start(db, log, &cap).await;
     let b = submit(&c, &srv, &big).await;
     let started = Instant::now();
     let job = loop {
@@ -678,9 +614,9 @@ async fn full_database_scenario(
         make_room();
         srv
     } else {
-        srv.stop();
+        stop(srv);
         make_room();
-        Proc::start(db, log, &[]).await
+        start(db, log, &[]).await
     };
     if small_posted {
         later.push(submit(&c, &srv, &small).await);
@@ -693,7 +629,7 @@ async fn full_database_scenario(
     later.push(again.clone());
     wait_all_succeeded(&c, &srv, &later, Duration::from_secs(120), log).await;
     assert_eq!(download_and_verify(&c, &srv, &again.id).await, 10);
-    srv.stop();
+    stop(srv);
     let (verified, completions) = audit(db, &later).await;
     assert_eq!(completions, later.len());
     assert_eq!(verified, 10 * (later.len() + 1), "the first automaton's grids and every later one's");
@@ -702,10 +638,10 @@ async fn full_database_scenario(
 /// Stores a first automaton with no cap, and returns the database size and that result's bytes.
 async fn first_automaton(db: &Path, log: &Path) -> (u64, u64) {
     let c = client();
-    let srv = Proc::start(db, log, &[]).await;
+    let srv = start(db, log, &[]).await;
     let a = submit(&c, &srv, &acc("full-first", [31, 41, 41], 5.0)).await;
     wait_all_succeeded(&c, &srv, std::slice::from_ref(&a), Duration::from_secs(120), log).await;
-    srv.stop();
+    stop(srv);
     let store = Store::open(db).await.unwrap();
     let size = store.size_bytes().await.unwrap();
     let grids: u64 = store.grid_list(&a.id).await.unwrap().iter().map(|g| g.stored_bytes as u64).sum();
@@ -777,7 +713,7 @@ async fn a_post_to_a_full_database_answers_507() {
         s
     };
     let cap_mb = format!("{}", (size + (48 << 10)) as f64 / (1u64 << 20) as f64);
-    let srv = Proc::start(&db, &log, &["--workers", "1", "--max-db-mb", &cap_mb]).await;
+    let srv = start(&db, &log, &["--workers", "1", "--max-db-mb", &cap_mb]).await;
     let c = client();
     let mut stored = Vec::new();
     let refused = loop {
@@ -801,7 +737,7 @@ async fn a_post_to_a_full_database_answers_507() {
         assert_eq!(get_json(&c, &srv.url(&format!("/v1/jobs/{j}"))).await.0, 200);
     }
     assert_eq!(get_json(&c, &srv.url("/healthz")).await.1["status"], "ok");
-    srv.stop();
+    stop(srv);
     let store = Store::open(&db).await.unwrap();
     assert_eq!(store.integrity_check().await.unwrap(), ["ok"]);
     assert!(store.verify_all_grids().await.unwrap().corrupt.is_empty());

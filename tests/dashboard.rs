@@ -3,12 +3,9 @@
 //! `If-None-Match` gives 304, unknown names are 404 `not_found`, and the page refers only to files
 //! the server has (nothing from another host). The page itself runs in tests/browser.
 
-mod common;
-
 use hycbf::jobs::JobConfig;
 use hycbf::service::dashboard;
-
-use common::inprocess::{Server, TestSynth};
+use hycbf_testkit::server::{Server, TestSynth};
 
 /// The shared in-process server with the service's default job settings but one worker.
 async fn start() -> Server {

@@ -1,5 +1,5 @@
 //! Replays the committed fuzz corpus (`fuzz/corpus/TARGET/`) and the minimised crashers
-//! (`fuzz/regressions/TARGET/`) through the entry points in `hycbf::fuzzing`, which check each
+//! (`fuzz/regressions/TARGET/`) through the entry points in `hycbf_testkit::fuzz`, which check each
 //! target's properties and panic when one fails. Every regression file is listed in its directory's
 //! `EXPECTED` file with the outcome it must now get (`ok` or the clean error code), so a crasher
 //! that silently starts to be accepted, or rejected for another reason, fails here.
@@ -81,28 +81,28 @@ fn replay(target: &str, run: fn(&[u8]) -> String) {
 
 #[test]
 fn spec_corpus_and_regressions_replay() {
-    replay("spec", hycbf::fuzzing::spec);
+    replay("spec", hycbf_testkit::fuzz::spec);
 }
 
 #[test]
 fn expr_corpus_and_regressions_replay() {
-    replay("expr", hycbf::fuzzing::expr);
+    replay("expr", hycbf_testkit::fuzz::expr);
 }
 
 #[test]
 fn filter_request_corpus_and_regressions_replay() {
-    replay("filter_request", hycbf::fuzzing::filter_request);
+    replay("filter_request", hycbf_testkit::fuzz::filter_request);
 }
 
 /// The entry points hold their properties on the examples the documentation promises work.
 #[test]
 fn entry_points_accept_the_examples() {
-    assert_eq!(hycbf::fuzzing::spec(include_bytes!("../api/examples/acc.json")), "ok");
-    assert_eq!(hycbf::fuzzing::spec(b"{\"name\": 1}"), "wrong_type");
-    assert_eq!(hycbf::fuzzing::expr(b"d - Th*v - (v0 - v)^2/(2*cd*g)"), "ok");
-    assert_eq!(hycbf::fuzzing::expr(b"sin(x"), "UnexpectedEnd");
+    assert_eq!(hycbf_testkit::fuzz::spec(hycbf::examples::ACC.as_bytes()), "ok");
+    assert_eq!(hycbf_testkit::fuzz::spec(b"{\"name\": 1}"), "wrong_type");
+    assert_eq!(hycbf_testkit::fuzz::expr(b"d - Th*v - (v0 - v)^2/(2*cd*g)"), "ok");
+    assert_eq!(hycbf_testkit::fuzz::expr(b"sin(x"), "UnexpectedEnd");
     let q = br#"{"mode": "dry", "state": [50.0, 25.0, 60.0], "u_nom": [0.0]}"#;
-    assert_eq!(hycbf::fuzzing::filter_request(q), "acc:ok plane:unknown_mode batch:invalid_request");
+    assert_eq!(hycbf_testkit::fuzz::filter_request(q), "acc:ok plane:unknown_mode batch:invalid_request");
 }
 
 /// The planar fuzz automaton has a constant control column (`g = [[1, 0], [0, 1]]`) beside a drift
@@ -110,7 +110,7 @@ fn entry_points_accept_the_examples() {
 /// coefficient line in the level-set stepper until the coefficients were kept per point.
 #[test]
 fn a_constant_control_column_beside_a_varying_drift_synthesises() {
-    let filters = hycbf::fuzzing::fuzz_filters();
+    let filters = hycbf_testkit::fuzz::fuzz_filters();
     let (name, plane) = &filters[1];
     assert_eq!(*name, "plane");
     for q in 0..plane.automaton().modes.len() {

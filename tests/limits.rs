@@ -1,6 +1,6 @@
 //! Every configurable limit of the service, each set small so that it is hit fast: body size,
 //! expression length and depth, grid points per grid and per automaton, batch size, queued jobs,
-//! running jobs and job time. Most run against the in-process server of tests/common/inprocess.rs
+//! running jobs and job time. Most run against the in-process server of hycbf-testkit
 //! on a random port, with its injected synthesizer for jobs whose timing matters; the last test
 //! checks that the flags and environment variables of `hycbf serve` reach the same limits.
 
@@ -13,8 +13,8 @@ use hycbf::jobs::JobConfig;
 use hycbf::service::ServiceConfig;
 use serde_json::{json, Value};
 
-use common::inprocess::{Server, TestSynth};
-use common::{err_code, small_acc};
+use hycbf_testkit::fixtures::small_acc;
+use hycbf_testkit::server::{err_code, Server, TestSynth};
 
 /// The shared in-process server with this file's settings: heartbeats every 100 ms, the default
 /// job time limit, a client that gives each request 60 s; then `configure`.
@@ -221,9 +221,10 @@ async fn a_job_over_its_time_fails_with_time_limit() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_flags_and_environment_of_serve_set_the_limits() {
-    use common::ServerProcess;
+    use hycbf_testkit::server::ServerProcess;
     use reqwest::Method;
     let s = ServerProcess::start(
+        common::BIN,
         &["--max-expr-len", "30", "--max-grid-points", "7000", "--max-queued-jobs", "1"],
         &[("HYCBF_MAX_BODY_BYTES", "3000"), ("HYCBF_MAX_EXPR_DEPTH", "6")],
     )
@@ -249,7 +250,7 @@ async fn the_flags_and_environment_of_serve_set_the_limits() {
     assert!(message(&v).contains("3000 bytes"), "{v}");
     drop(s);
 
-    let (status, err) = common::serve_refused(&["--max-queued-jobs", "0"], &[]);
+    let (status, err) = hycbf_testkit::server::serve_refused(common::BIN, &["--max-queued-jobs", "0"], &[]);
     assert!(!status.success());
     assert!(err.contains("--max-queued-jobs"), "{err}");
 }

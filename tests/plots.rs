@@ -8,8 +8,9 @@ use std::sync::atomic::Ordering;
 
 use serde_json::{json, Value};
 
-use common::inprocess::{Server, TestSynth};
-use common::{hycbf, small_acc, text, write_json};
+use common::{hycbf, text};
+use hycbf_testkit::fixtures::{small_acc, write_json};
+use hycbf_testkit::server::{Server, TestSynth};
 
 /// A run from dry road onto the ice at p = 100 m.
 fn crossing() -> Value {

@@ -1,9 +1,10 @@
-//! Fuzz target `expr`: the logic and the properties checked live in `hycbf::fuzzing::expr`, so that
-//! `tests/fuzz_corpus.rs` replays the corpus through the same code on the stable toolchain.
+//! Fuzz target `expr`: the logic and the properties checked live in
+//! `hycbf_testkit::fuzz::expr`, so that `tests/fuzz_corpus.rs` replays the corpus through the same
+//! code on the stable toolchain.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    hycbf::fuzzing::expr(data);
+    hycbf_testkit::fuzz::expr(data);
 });

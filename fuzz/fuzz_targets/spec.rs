@@ -1,9 +1,10 @@
-//! Fuzz target `spec`: the logic and the properties checked live in `hycbf::fuzzing::spec`, so that
-//! `tests/fuzz_corpus.rs` replays the corpus through the same code on the stable toolchain.
+//! Fuzz target `spec`: the logic and the properties checked live in
+//! `hycbf_testkit::fuzz::spec`, so that `tests/fuzz_corpus.rs` replays the corpus through the same
+//! code on the stable toolchain.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    hycbf::fuzzing::spec(data);
+    hycbf_testkit::fuzz::spec(data);
 });

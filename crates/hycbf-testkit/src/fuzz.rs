@@ -1,4 +1,4 @@
-//! The fuzz entry points: one function per cargo-fuzz target in `fuzz/`, shared with
+//! The fuzz properties: one function per cargo-fuzz target in `fuzz/`, shared with
 //! `tests/fuzz_corpus.rs`, which replays the committed corpus and regressions through them on the
 //! stable toolchain.
 //!
@@ -6,8 +6,8 @@
 //! takes arbitrary bytes, must return normally on any input the library handles correctly, and
 //! panics (which the fuzzer reports as a crash) only when a property fails. It returns a short
 //! outcome (`ok` or the error code) so that a regression test can pin the clean error an input
-//! now gets. It must not be used by the service, the command line or the core: it is test code
-//! that lives in the library only so that both harnesses call the same functions.
+//! now gets. It must not be used by the service, the command line or the core, and it must not
+//! reimplement what it checks: it calls the library's own parsing, validation and `wire` code.
 //!
 //! - `spec`: JSON bytes through `Automaton::from_json`, as `POST /v1/automata` does. A spec that
 //!   validates has a canonical JSON that validates again to the same document and content id, and
@@ -28,11 +28,11 @@ use std::sync::OnceLock;
 
 use serde_json::Value;
 
-use crate::expr::{Expr, Limits, Scope};
-use crate::filter::{FilterConfig, FilterOutput, SafetyFilter};
-use crate::levelset::ControlAffine;
-use crate::spec::{Automaton, SpecErrorKind};
-use crate::wire::{self, BatchRequest, FilterRequest, FilterResponse, WireError};
+use hycbf::expr::{Expr, Limits, Scope};
+use hycbf::filter::{FilterConfig, FilterOutput, SafetyFilter};
+use hycbf::levelset::ControlAffine;
+use hycbf::spec::{Automaton, SpecErrorKind};
+use hycbf::wire::{self, BatchRequest, FilterRequest, FilterResponse, WireError};
 
 /// The outcome string of an accepted input.
 pub const OK: &str = "ok";
@@ -289,10 +289,6 @@ fn check_expr(e: &Expr, points: &[Vec<f64>]) {
 // filter_request
 // ---------------------------------------------------------------------------------------------
 
-/// The ACC example (dry -> ice) on a 12 x 13 x 13 grid, the ice mode's local CBF refined on the
-/// grid: one control, grid CBFs on both the switch-aware and the local path.
-const ACC_SPEC: &str = include_str!("../api/examples/acc.json");
-
 /// A planar automaton with two controls: a rotation field, disks as CBFs, a guard each way.
 const PLANE_SPEC: &str = r#"{
   "name": "fuzz-plane",
@@ -323,7 +319,7 @@ fn build_filter(spec: &Value) -> SafetyFilter {
         Ok(a) => a,
         Err(e) => panic!("the fuzz automaton does not validate: {e}"),
     };
-    let syn = match crate::synthesis::synthesize(&aut, &|_| {}, &AtomicBool::new(false)) {
+    let syn = match hycbf::synthesis::synthesize(&aut, &|_| {}, &AtomicBool::new(false)) {
         Ok(s) => s,
         Err(e) => panic!("the fuzz automaton does not synthesise: {e}"),
     };
@@ -334,10 +330,9 @@ fn build_filter(spec: &Value) -> SafetyFilter {
 pub fn fuzz_filters() -> &'static [(&'static str, SafetyFilter); 2] {
     static FILTERS: OnceLock<[(&'static str, SafetyFilter); 2]> = OnceLock::new();
     FILTERS.get_or_init(|| {
-        let mut acc: Value = serde_json::from_str(ACC_SPEC).expect("the ACC example is JSON");
-        acc["name"] = "fuzz-acc".into();
-        acc["grid"]["points"] = serde_json::json!([12, 13, 13]);
-        acc["solver"]["horizon"] = 5.into();
+        // The ACC example (dry -> ice) on a 12 x 13 x 13 grid, the ice mode's local CBF refined on
+        // the grid: one control, grid CBFs on both the switch-aware and the local path.
+        let mut acc = crate::fixtures::acc("fuzz-acc", [12, 13, 13], 5);
         acc["solver"]["accuracy"] = "low".into();
         acc["modes"][1]["refine_cbf"] = true.into();
         let plane: Value = serde_json::from_str(PLANE_SPEC).expect("the plane spec is JSON");
@@ -465,5 +460,5 @@ pub fn filter_request(data: &[u8]) -> String {
 /// `service::routes::parse_body` without the HTTP error type: a syntax error first, else the
 /// typed parse's error.
 fn parse_body<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<T, WireError> {
-    wire::parse_json(data).map_err(|e| crate::service::routes::syntax_error(data).unwrap_or(e))
+    wire::parse_json(data).map_err(|e| hycbf::service::routes::syntax_error(data).unwrap_or(e))
 }

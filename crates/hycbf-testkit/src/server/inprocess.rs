@@ -1,7 +1,10 @@
 //! An in-process server for tests: `service::run` on a random loopback port and a temporary SQLite
 //! file, with an injected synthesizer ([`TestSynth`]) for jobs whose timing matters and request
-//! helpers that answer status and JSON (or text). It owns only the test scaffolding; tests that
-//! need the `hycbf serve` process itself use `ServerProcess` of tests/common/mod.rs.
+//! helpers that answer status and JSON (or text).
+//!
+//! Owns: only the test scaffolding around the library's own service (its configuration for a busy
+//! test machine, start-up, graceful shutdown, requests). It must not replace any part of the
+//! service: tests that need the `hycbf serve` process itself use [`super::process::ServerProcess`].
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
