@@ -80,11 +80,6 @@ pub enum Command {
         #[arg(long, default_value = "demo-out")]
         out: PathBuf,
     },
-    /// Load-test a running server's /filter and /filter/batch (idle, then during a synthesis job).
-    BenchLoad(crate::loadgen::LoadArgs),
-    /// Soak a server (a child `hycbf serve`, or --url): /filter load with synthesis jobs beside it,
-    /// per-minute latencies, resident memory, and a verdict (exit 1 when a check fails).
-    Soak(crate::soak::SoakArgs),
 }
 
 /// `hycbf plot`: the query parameters of `plot.svg` as flags.
@@ -322,8 +317,6 @@ async fn dispatch(cli: Cli) -> Result<(), CliError> {
         Command::Simulate { id, request, figure } => simulate(&db, &id, &request, figure).await,
         Command::Plot(args) => plot(&db, args).await,
         Command::Demo { out } => demo(&db, &out).await,
-        Command::BenchLoad(args) => crate::loadgen::run(args).await.map_err(CliError::Failed),
-        Command::Soak(args) => crate::soak::run(args).await.map_err(CliError::Failed),
     }
 }
 

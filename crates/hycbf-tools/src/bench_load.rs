@@ -1,22 +1,21 @@
-//! `hycbf bench-load`: a small HTTP/1.1 load client for a running server (BENCH.md section 2-3).
+//! `hycbf-tools bench-load`: the load benchmark of a running server.
 //!
-//! Owns: a keep-alive client over raw TCP (pre-built requests, one in flight per connection, no
-//! allocation beyond the read buffer), and the benchmark scenario: synthesise the spec (POST,
-//! poll), time re-POSTs of the finished spec, drive `/filter` from many connections for a fixed
-//! time and `/filter/batch` sequentially, then the same while a larger synthesis job runs on the
-//! server's worker pool. It reports requests per second and latency percentiles. It must not be
-//! used by the server itself.
+//! Owns: the benchmark scenario: synthesise the spec (POST, poll), time re-POSTs of the finished
+//! spec, drive `/filter` from many keep-alive connections for a fixed time and `/filter/batch`
+//! sequentially, then the same while a larger synthesis job runs on the server's worker pool; and
+//! its report of requests per second and latency percentiles. It must not start or configure the
+//! server (it loads one that runs), and it must not be used by the server itself.
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use clap::Args;
+use hycbf_testkit::stats::percentile;
 use serde_json::{json, Value};
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::TcpStream;
 
-use crate::spec::Automaton;
+use crate::client::{call, request, Conn};
+use crate::scenario::{load_scenario, loadavg, queries};
 
 #[derive(Debug, Clone, Args)]
 pub struct LoadArgs {
@@ -52,99 +51,6 @@ pub struct LoadArgs {
     pub job_scale: f64,
 }
 
-/// A keep-alive HTTP/1.1 connection.
-pub(crate) struct Conn {
-    stream: TcpStream,
-    buf: Vec<u8>,
-}
-
-impl Conn {
-    pub(crate) async fn open(addr: SocketAddr) -> Result<Conn, String> {
-        let stream = TcpStream::connect(addr).await.map_err(|e| format!("cannot connect to {addr}: {e}"))?;
-        let _ = stream.set_nodelay(true);
-        Ok(Conn { stream, buf: Vec::with_capacity(64 << 10) })
-    }
-
-    /// Sends a pre-built request and reads the response: (status, body).
-    pub(crate) async fn send(&mut self, request: &[u8]) -> Result<(u16, Vec<u8>), String> {
-        self.stream.write_all(request).await.map_err(|e| format!("write: {e}"))?;
-        self.buf.clear();
-        let header_end = loop {
-            if let Some(i) = find(&self.buf, b"\r\n\r\n") {
-                break i + 4;
-            }
-            self.read_more().await?;
-        };
-        let head = std::str::from_utf8(&self.buf[..header_end]).map_err(|_| "response head is not text".to_string())?;
-        let status: u16 = head.get(9..12).and_then(|s| s.parse().ok()).ok_or("no status code in the response")?;
-        let mut length = None;
-        for line in head.split("\r\n") {
-            if let Some((k, v)) = line.split_once(':') {
-                if k.eq_ignore_ascii_case("content-length") {
-                    length = v.trim().parse::<usize>().ok();
-                } else if k.eq_ignore_ascii_case("transfer-encoding") {
-                    return Err("chunked responses are not supported by this client".into());
-                }
-            }
-        }
-        let length = length.unwrap_or(0);
-        while self.buf.len() < header_end + length {
-            self.read_more().await?;
-        }
-        let body = self.buf[header_end..header_end + length].to_vec();
-        self.buf.drain(..header_end + length);
-        Ok((status, body))
-    }
-
-    async fn read_more(&mut self) -> Result<(), String> {
-        let mut chunk = [0u8; 16 << 10];
-        let n = self.stream.read(&mut chunk).await.map_err(|e| format!("read: {e}"))?;
-        if n == 0 {
-            return Err("the server closed the connection".into());
-        }
-        self.buf.extend_from_slice(&chunk[..n]);
-        Ok(())
-    }
-}
-
-fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
-    hay.windows(needle.len()).position(|w| w == needle)
-}
-
-fn request(method: &str, addr: SocketAddr, path: &str, body: Option<&[u8]>) -> Vec<u8> {
-    request_with_key(method, addr, path, body, None)
-}
-
-/// The bytes of one HTTP/1.1 request, with a Bearer key when one is given.
-pub(crate) fn request_with_key(
-    method: &str,
-    addr: SocketAddr,
-    path: &str,
-    body: Option<&[u8]>,
-    key: Option<&str>,
-) -> Vec<u8> {
-    let mut r = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\n");
-    if let Some(key) = key {
-        r.push_str(&format!("Authorization: Bearer {key}\r\n"));
-    }
-    if let Some(b) = body {
-        r.push_str(&format!("Content-Type: application/json\r\nContent-Length: {}\r\n", b.len()));
-    }
-    r.push_str("\r\n");
-    let mut bytes = r.into_bytes();
-    if let Some(b) = body {
-        bytes.extend_from_slice(b);
-    }
-    bytes
-}
-
-async fn call(addr: SocketAddr, method: &str, path: &str, body: Option<&[u8]>) -> Result<(u16, Value), String> {
-    let mut c = Conn::open(addr).await?;
-    let (status, body) = c.send(&request(method, addr, path, body)).await?;
-    let v = if body.is_empty() { Value::Null } else { serde_json::from_slice(&body).unwrap_or(Value::Null) };
-    Ok((status, v))
-}
-
 /// Latency percentiles of one phase, in microseconds.
 #[derive(Debug, Clone)]
 pub struct Latencies {
@@ -159,15 +65,9 @@ pub struct Latencies {
 }
 
 impl Latencies {
-    pub(crate) fn of(mut us: Vec<u32>, errors: usize, seconds: f64) -> Latencies {
+    fn of(mut us: Vec<u32>, errors: usize, seconds: f64) -> Latencies {
         us.sort_unstable();
-        let q = |f: f64| -> f64 {
-            if us.is_empty() {
-                return f64::NAN;
-            }
-            let i = ((us.len() as f64 - 1.0) * f).round() as usize;
-            us[i] as f64
-        };
+        let q = |f: f64| percentile(&us, f).map_or(f64::NAN, f64::from);
         Latencies {
             count: us.len(),
             errors,
@@ -183,41 +83,6 @@ impl Latencies {
     pub fn rps(&self) -> f64 {
         self.count as f64 / self.seconds.max(1e-9)
     }
-}
-
-/// A deterministic generator for query states (xorshift).
-struct Rng(u64);
-
-impl Rng {
-    fn next_f64(&mut self) -> f64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
-pub(crate) fn queries(aut: &Automaton, mode: &str, count: usize, seed: u64) -> Vec<Value> {
-    let q = aut.mode_index(mode).unwrap_or(0);
-    let m = &aut.modes[q];
-    let mut rng = Rng(seed.max(1));
-    (0..count)
-        .map(|_| {
-            let state: Vec<f64> = aut
-                .grid
-                .axes()
-                .iter()
-                .map(|a| {
-                    let (lo, hi) = (a.lo, a.hi);
-                    let margin = 0.02 * (hi - lo);
-                    lo + margin + rng.next_f64() * (hi - lo - 2.0 * margin)
-                })
-                .collect();
-            let u_nom: Vec<f64> =
-                m.u_min.iter().zip(&m.u_max).map(|(lo, hi)| lo + rng.next_f64() * (hi - lo)).collect();
-            json!({"mode": m.name, "state": state, "u_nom": u_nom})
-        })
-        .collect()
 }
 
 async fn filter_phase(
@@ -298,12 +163,6 @@ async fn wait_job(addr: SocketAddr, job_id: &str, until: &[&str], timeout: Durat
     }
 }
 
-pub(crate) fn loadavg() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_default()
-}
-
 fn ms(us: f64) -> String {
     format!("{:.2}", us / 1000.0)
 }
@@ -334,29 +193,12 @@ fn print_batch(label: &str, l: &Latencies, batch: usize) {
     );
 }
 
-/// The spec file's bytes, its automaton, and the mode the load queries: `mode`, or by default the
-/// source of the first transition (the first mode where there is none).
-pub(crate) fn load_scenario(spec: &Path, mode: Option<&str>) -> Result<(Vec<u8>, Automaton, String), String> {
-    let text = std::fs::read(spec).map_err(|e| format!("cannot read {}: {e}", spec.display()))?;
-    let aut = Automaton::from_json(&text).map_err(|e| format!("{}: {e}", spec.display()))?;
-    let mode = match mode {
-        Some(m) => m.to_string(),
-        None => {
-            aut.transitions.first().map(|t| aut.modes[t.from].name.clone()).unwrap_or_else(|| aut.modes[0].name.clone())
-        }
-    };
-    if aut.mode_index(&mode).is_none() {
-        return Err(format!("--mode {mode}: the spec has no such mode"));
-    }
-    Ok((text, aut, mode))
-}
-
 /// Runs the whole scenario and prints a report on stdout.
 pub async fn run(args: LoadArgs) -> Result<(), String> {
     let addr = args.addr;
     let (text, aut, mode) = load_scenario(&args.spec, args.mode.as_deref())?;
-    println!("hycbf bench-load: server {addr}, spec {} ({}), mode {mode}", args.spec.display(), aut.doc.name);
-    println!("machine: {} cores, load average {}", crate::jobs::available_cores(), loadavg());
+    println!("hycbf-tools bench-load: server {addr}, spec {} ({}), mode {mode}", args.spec.display(), aut.doc.name);
+    println!("machine: {} cores, load average {}", hycbf::jobs::available_cores(), loadavg());
 
     // 1. Synthesis (or the stored result).
     let t = Instant::now();
@@ -416,7 +258,7 @@ pub async fn run(args: LoadArgs) -> Result<(), String> {
     if args.during_job {
         // 4. The same during a synthesis: a finer-grid copy of the spec with a fresh name.
         let mut doc: Value = serde_json::from_slice(&text).map_err(|e| e.to_string())?;
-        let stamp = crate::store::now_ms();
+        let stamp = hycbf::store::now_ms();
         doc["name"] = json!(format!("{}-bench-load-{stamp}", aut.doc.name));
         if let Some(points) = doc["grid"]["points"].as_array_mut() {
             for p in points.iter_mut() {

@@ -1,26 +1,32 @@
-//! `hycbf soak` end to end, short: the binary starts its own child server (dev profile, a small
-//! ACC grid), or soaks one given by `--url`; the JSON summary must hold the windows, the memory
-//! samples and no errors, and an impossible check must fail the run. Nothing here times latency:
-//! the p99 check's outcome on this machine is only required to agree with the exit code.
+//! `hycbf-tools soak` end to end, short: the tool starts its own child server (the `hycbf` binary
+//! beside it, dev profile, a small ACC grid), or soaks one given by `--url`; the JSON summary must
+//! hold the windows, the memory samples and no errors, and an impossible check must fail the run.
+//! Nothing here times latency: the p99 check's outcome on this machine is only required to agree
+//! with the exit code.
+//!
+//! The workspace's `cargo test` builds `hycbf` beside `hycbf-tools`; testing this package alone
+//! needs `cargo build --bin hycbf` first.
 
-use std::io::BufRead as _;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::Duration;
 
-use serde_json::{json, Value};
+use hycbf_testkit::fixtures::{small_acc, write_json};
+use hycbf_testkit::server::{Serve, Stderr};
+use serde_json::Value;
 
-const ACC: &str = include_str!("../api/examples/acc.json");
+const TOOLS: &str = env!("CARGO_BIN_EXE_hycbf-tools");
+
+/// The `hycbf` binary in the same target directory as `hycbf-tools`.
+fn hycbf_bin() -> PathBuf {
+    let bin = Path::new(TOOLS).with_file_name(format!("hycbf{}", std::env::consts::EXE_SUFFIX));
+    assert!(bin.is_file(), "no {} beside hycbf-tools: build it with `cargo build --bin hycbf`", bin.display());
+    bin
+}
 
 /// The ACC example on a 16 x 21 x 21 grid with a 5 s horizon, written to `dir`.
-fn small_acc(dir: &Path, name: &str) -> PathBuf {
-    let mut v: Value = serde_json::from_str(ACC).unwrap();
-    v["name"] = json!(name);
-    v["grid"]["points"] = json!([16, 21, 21]);
-    v["solver"]["horizon"] = json!(5);
-    let path = dir.join(format!("{name}.json"));
-    std::fs::write(&path, serde_json::to_vec(&v).unwrap()).unwrap();
-    path
+fn small_acc_file(dir: &Path, name: &str) -> PathBuf {
+    write_json(dir, &format!("{name}.json"), &small_acc(name))
 }
 
 /// A short soak: 2 s idle, 4 s of soak in 1 s windows, memory every 0.5 s, jobs on a half grid.
@@ -49,13 +55,15 @@ fn soak(spec: &Path, json_out: &Path, extra: &[&str]) -> Output {
         json_out.display().to_string(),
     ];
     args.extend(extra.iter().map(|s| s.to_string()));
-    Command::new(env!("CARGO_BIN_EXE_hycbf"))
+    hycbf_bin();
+    Command::new(TOOLS)
         .args(&args)
         .env_remove("HYCBF_SOAK_URL")
         .env_remove("HYCBF_SOAK_API_KEY")
+        .env_remove("HYCBF_BIN")
         .env("HYCBF_LOG", "warn")
         .output()
-        .expect("the hycbf binary runs")
+        .expect("the hycbf-tools binary runs")
 }
 
 fn summary(path: &Path, out: &Output) -> Value {
@@ -77,7 +85,7 @@ fn check<'a>(s: &'a Value, name: &str) -> &'a Value {
 #[test]
 fn a_short_soak_against_its_own_server_reports_windows_memory_and_no_errors() {
     let dir = tempfile::tempdir().unwrap();
-    let spec = small_acc(dir.path(), "soak-own");
+    let spec = small_acc_file(dir.path(), "soak-own");
     let json_path = dir.path().join("summary.json");
     let out = soak(&spec, &json_path, &[]);
     let stdout = String::from_utf8_lossy(&out.stdout).to_string();
@@ -131,40 +139,18 @@ fn a_short_soak_against_its_own_server_reports_windows_memory_and_no_errors() {
     assert!(std::net::TcpStream::connect_timeout(&addr.parse().unwrap(), Duration::from_secs(1)).is_err());
 }
 
-/// A `hycbf serve` child on a temporary database and a random port, killed when dropped.
-struct Serve {
-    child: std::process::Child,
-    addr: String,
-}
-
-impl Serve {
-    fn start(db: &Path) -> Serve {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_hycbf"))
-            .args(["--db", &db.display().to_string(), "--log", "warn", "serve", "--addr", "127.0.0.1:0"])
-            .env_remove("HYCBF_API_KEYS")
-            .env_remove("HYCBF_API_KEYS_FILE")
-            .stdout(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        std::io::BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-        let addr = line.trim().strip_prefix("hycbf listening on http://").expect("the address line").to_string();
-        Serve { child, addr }
-    }
-}
-
-impl Drop for Serve {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_report_process_memory_and_an_impossible_check_fails_a_soak_by_url() {
     let dir = tempfile::tempdir().unwrap();
-    let server = Serve::start(&dir.path().join("hycbf.db"));
-    let text = reqwest::get(format!("http://{}/metrics", server.addr)).await.unwrap().text().await.unwrap();
+    // A `hycbf serve` child on a temporary database and a random port, killed when dropped.
+    let server = Serve::new(hycbf_bin())
+        .args(["--log", "warn"])
+        .env_remove("HYCBF_API_KEYS")
+        .env_remove("HYCBF_API_KEYS_FILE")
+        .stderr(Stderr::Inherit)
+        .spawn()
+        .unwrap();
+    let text = reqwest::get(format!("http://{}/metrics", server.addr())).await.unwrap().text().await.unwrap();
     let gauge = |name: &str| -> f64 {
         text.lines()
             .find_map(|l| l.strip_prefix(&format!("{name} ")).map(|v| v.parse::<f64>().unwrap()))
@@ -177,9 +163,9 @@ async fn metrics_report_process_memory_and_an_impossible_check_fails_a_soak_by_u
     assert!(gauge("process_open_fds") >= 3.0, "stdin, stdout, stderr and more");
 
     // The same soak by --url, with a p99 factor of zero: no latency can pass it.
-    let spec = small_acc(dir.path(), "soak-url");
+    let spec = small_acc_file(dir.path(), "soak-url");
     let json_path = dir.path().join("summary.json");
-    let url = format!("http://{}", server.addr);
+    let url = format!("http://{}", server.addr());
     let out = tokio::task::spawn_blocking({
         let (spec, json_path) = (spec.clone(), json_path.clone());
         move || soak(&spec, &json_path, &["--url", &url, "--p99-factor", "0", "--keep-jobs"])
@@ -198,6 +184,6 @@ async fn metrics_report_process_memory_and_an_impossible_check_fails_a_soak_by_u
     assert_eq!(check(&s, "errors")["passed"], true, "{}", check(&s, "errors"));
     // --keep-jobs: nothing was deleted, and the server still answers after the soak.
     assert_eq!(s["jobs_beside"]["deleted"], 0);
-    let health = reqwest::get(format!("http://{}/healthz", server.addr)).await.unwrap();
+    let health = reqwest::get(format!("http://{}/healthz", server.addr())).await.unwrap();
     assert_eq!(health.status(), 200);
 }
