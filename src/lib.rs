@@ -32,23 +32,19 @@ pub mod barrier;
 pub mod cli;
 pub mod demo;
 pub mod error_code;
+pub mod examples;
 pub mod expr;
 pub mod figures;
 pub mod filter;
-/// Fuzz entry points shared by `fuzz/` and `tests/fuzz_corpus.rs` (not part of the API).
-#[doc(hidden)]
-pub mod fuzzing;
 pub mod grid;
 pub mod human;
 pub mod jobs;
 pub mod levelset;
-pub mod loadgen;
 pub mod montecarlo;
 pub mod plot;
 pub mod service;
 pub mod sets;
 pub mod simulate;
-pub mod soak;
 pub mod spec;
 pub mod store;
 pub mod synthesis;

@@ -155,8 +155,6 @@ async fn dispatch(cli: Cli) -> Result<(), CliError> {
         Command::Simulate { id, request, figure } => stored::simulate(&db, &id, &request, figure).await,
         Command::Plot(args) => stored::plot(&db, args).await,
         Command::Demo { out } => synth::demo(&db, &out).await,
-        Command::BenchLoad(args) => crate::loadgen::run(args).await.map_err(CliError::Failed),
-        Command::Soak(args) => crate::soak::run(args).await.map_err(CliError::Failed),
     }
 }
 
