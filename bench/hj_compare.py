@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Side-by-side benchmark of hycbf's level-set solver against hj_reachability 0.7.0 (BENCH.md section 1).
+"""Side-by-side benchmark of hycbf's level-set solver against hj_reachability 0.7.0 (bench/README.md).
 
     python3 bench/hj_compare.py            # every case
     python3 bench/hj_compare.py --quick    # only ACC 36 x 51 x 51
@@ -13,7 +13,7 @@ subprocess of this script that compiles once (excluded from the timing) and then
 `hj.step` per request. The two are alternated, `--runs` times each. Printed and written to
 bench/out/results.json and bench/out/results.md: both median wall times, their ratio, ns per grid
 point per RK stage, each process's peak resident memory (VmHWM), the step counts, and the agreement
-of the refined grids (/work/shared/tools/gridcmp.py, hj's grid as the reference).
+of the refined grids (bench/gridcmp.py, hj's grid as the reference).
 
 The script makes bench/.venv on first use and pip-installs hj-reachability 0.7.0, jax/jaxlib 0.10.2
 (CPU), numpy and scipy into it; then it re-runs itself with the venv's python.
@@ -34,9 +34,7 @@ VENV = BENCH / ".venv"
 VENV_PY = VENV / "bin" / "python"
 OUT = BENCH / "out"
 SPECS = BENCH / "specs"
-SHARED = (ROOT / ".." / "shared").resolve()
-GRIDCMP = SHARED / "tools" / "gridcmp.py"
-REFERENCE = SHARED / "reference" / "acc"
+REFERENCE = ROOT / "tests" / "data" / "acc"
 EXAMPLE = ROOT / "target" / "release" / "examples" / "solve_bench"
 PINS = ["hj-reachability==0.7.0", "jax==0.10.2", "jaxlib==0.10.2", "numpy", "scipy"]
 
@@ -70,8 +68,8 @@ def ensure_venv():
 
 
 def hj_env():
-    """The worker's environment: JAX on the CPU, and the OpenBLAS overrides of this machine removed
-    (they slow a current numpy; see the workplace's env README), in this subprocess only."""
+    """The worker's environment: JAX on the CPU, and any OpenBLAS core-type or cache-size overrides
+    removed (they slow a current numpy down), in this subprocess only."""
     env = dict(os.environ)
     env.pop("OPENBLAS_CORETYPE", None)
     env.pop("OPENBLAS_L2_SIZE", None)
@@ -283,29 +281,23 @@ def run_hycbf(spec, transition, out_dir):
 
 
 def gridcmp(ref, cand):
-    res = subprocess.run([sys.executable, str(GRIDCMP), str(ref), str(cand)], capture_output=True, text=True)
+    """bench/gridcmp.py's comparison of two .npy files (hj's or the reference grid first)."""
+    import numpy as np
+    from gridcmp import compare
     try:
-        return json.loads(res.stdout.strip().splitlines()[-1])
-    except (IndexError, json.JSONDecodeError):
-        return {"error": (res.stderr or res.stdout).strip()[-500:]}
+        return compare(np.load(ref), np.load(cand))
+    except ValueError as e:
+        return {"error": str(e)}
 
 
 def value_diff(ref_path, cand_path):
     """Value differences, overall and within 3 cells of the reference's zero level (the far field
-    drifts near extrapolated edges, MATH.md, so the overall maximum sits there)."""
+    drifts near extrapolated edges, docs/method.md, so the overall maximum sits there)."""
     import numpy as np
-    from scipy import ndimage
+    from gridcmp import NEAR_CELLS, zero_level_distance
     a, b = np.load(ref_path).astype(np.float64), np.load(cand_path).astype(np.float64)
     d = np.abs(a - b)
-    s = a >= 0
-    edge = np.zeros_like(s)
-    for ax in range(a.ndim):
-        ch = np.diff(s.astype(np.int8), axis=ax) != 0
-        lo, hi = [slice(None)] * a.ndim, [slice(None)] * a.ndim
-        lo[ax], hi[ax] = slice(0, -1), slice(1, None)
-        edge[tuple(lo)] |= ch
-        edge[tuple(hi)] |= ch
-    near = ndimage.distance_transform_edt(~edge) <= 3 if edge.any() else np.zeros_like(s)
+    near = zero_level_distance(a) <= NEAR_CELLS
     return {"max_abs_diff": float(d.max()), "p99_abs_diff": float(np.percentile(d, 99)),
             "max_abs_diff_near_zero": float(d[near].max()) if near.any() else None,
             "max_abs_value": float(np.abs(a).max())}
@@ -384,7 +376,7 @@ def run_case(case, runs):
         "loadavg_end": loadavg(),
     })
     if reference is not None and reference.exists():
-        result["vs_shared_reference"] = {
+        result["vs_reference"] = {
             "hycbf": gridcmp(reference, out / "hycbf" / "refined.npy"),
             "hj_here": gridcmp(reference, hj_save),
         }

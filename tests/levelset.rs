@@ -62,7 +62,7 @@ impl ControlAffine for DoubleIntegrator {
     }
 }
 
-/// The ACC dynamics of `reference/acc/spec.json`, dry mode.
+/// The ACC dynamics of `tests/data/acc/spec.json`, dry mode.
 struct Acc {
     lo: [f64; 1],
     hi: [f64; 1],
@@ -249,7 +249,7 @@ fn check_against_exact(name: &str, case: &dyn Fn(usize, Accuracy) -> Versus) {
     }
 }
 
-/// Like `/work/shared/tools/gridcmp.py`: sign agreement overall and within 3 cells of the
+/// Like `bench/gridcmp.py`: sign agreement overall and within 3 cells of the
 /// reference zero level, the largest distance in cells from a disagreeing point to that level,
 /// and the largest value difference within those 3 cells.
 struct Agreement {
@@ -390,13 +390,12 @@ fn double_integrator_with_a_weaker_brake_matches_the_refined_set_at_every_accura
 // ---------------------------------------------------------------------------------------------
 // 2. The ACC reference of hj_reachability.
 
-fn shared_dir() -> PathBuf {
-    let beside = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared");
-    if beside.join("reference").is_dir() {
-        beside
-    } else {
-        PathBuf::from("/work/shared")
-    }
+/// The vendored reference data (`tests/data/README.md` says how it was computed). It is part of
+/// the repository: a missing file fails the test, it never skips it.
+fn reference_grid(relative: &str) -> ValueGrid {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/acc").join(relative);
+    ValueGrid::read_npy(&path)
+        .unwrap_or_else(|e| panic!("reference grid: {e}; it belongs to the repository (tests/data/README.md)"))
 }
 
 fn acc_problem(points: [usize; 3]) -> (Grid, Vec<f32>) {
@@ -425,8 +424,7 @@ fn acc_against_reference(points: [usize; 3], reference: &str) -> (Vec<f32>, Solv
         true
     })
     .expect("ACC solve");
-    let path = shared_dir().join("reference/acc").join(reference);
-    let reference = ValueGrid::read_npy(&path).unwrap_or_else(|e| panic!("reference grid: {e}"));
+    let reference = reference_grid(reference);
     assert_eq!(reference.shape, grid.shape());
     let a = compare_with_reference(grid.shape(), &reference.values, &b);
     let max_abs = reference.values.iter().zip(&b).map(|(r, c)| (r - c).abs()).fold(0f32, f32::max);
@@ -447,7 +445,7 @@ fn acc_against_reference(points: [usize; 3], reference: &str) -> (Vec<f32>, Solv
     assert_eq!(calls, report.steps + 1, "progress is reported before the first step and after every step");
     assert!(a.near >= 0.97, "sign agreement near the zero level {} < 0.97", a.near);
     assert!(a.worst_cells <= 2.0, "zero level {} cells from the reference's", a.worst_cells);
-    // Set HYCBF_ACC_OUT_DIR to keep the grids (for /work/shared/tools/gridcmp.py).
+    // Set HYCBF_ACC_OUT_DIR to keep the grids (for bench/gridcmp.py).
     if let Ok(dir) = std::env::var("HYCBF_ACC_OUT_DIR") {
         let name = format!("acc_{}x{}x{}.refined.npy", points[0], points[1], points[2]);
         ValueGrid::new(grid.shape().to_vec(), b.clone()).write_npy(&PathBuf::from(dir).join(name)).unwrap();

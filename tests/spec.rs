@@ -40,7 +40,7 @@ fn the_examples_and_the_reference_validate() {
     assert_eq!(d.grid.shape(), &[50, 50, 41, 20]);
     assert!(d.grid.axis(2).periodic && !d.grid.axis(0).periodic);
     assert_eq!(d.modes[1].u_max, vec![0.2, 0.5]);
-    let r = Automaton::from_json(include_bytes!("../../shared/reference/acc/spec.json")).unwrap();
+    let r = Automaton::from_json(include_bytes!("data/acc/spec.json")).unwrap();
     assert_eq!(r.transitions.len(), 1);
     assert_eq!(r.modes[0].u_min, vec![-0.3 * 1650.0 * 9.81]);
 }
