@@ -1,4 +1,4 @@
-//! In-process latency of one safety-filter query on the 3-D ACC grids (BENCH.md section 2):
+//! In-process latency of one safety-filter query on the 3-D ACC grids (docs/operations.md, "Benchmarks"):
 //! one control, one to three switch-aware constraints, against the same QP solved by clarabel.
 
 use std::sync::atomic::AtomicBool;

@@ -1,6 +1,6 @@
 //! Times hycbf's level-set solver on the refinement of one transition of a spec, exactly as
 //! `hycbf::synthesis::synthesize` sets it up, for the side-by-side benchmark against
-//! hj_reachability (`bench/hj_compare.py`, BENCH.md section 1).
+//! hj_reachability (`bench/hj_compare.py`, bench/README.md).
 //!
 //! Owns: building `l = min(h_q, max(-g, h_q'))` and the warm start `min(h_q, l)` for one transition
 //! (local CBFs refined first, untimed, where a mode has `refine_cbf`), timing `--runs` solves of it

@@ -370,7 +370,8 @@ fn double_integrator_switch(points: usize, accuracy: Accuracy) -> Versus {
             xs - (v * v - at_switch) / (2.0 * a)
         }
     };
-    // The exact set, written as the MATH.md formula, agrees with `x <= boundary(v)` for v >= 0.
+    // The exact set, written as the formula of docs/method.md ("Checking the work"), agrees with
+    // `x <= boundary(v)` for v >= 0.
     for (x, v) in [(-3.5, 1.9), (-2.0, 1.5), (-1.5, 1.2), (-0.5, 0.6), (-0.2, 0.5)] {
         let formula = if x < xs {
             v * v <= (2.0 * a * (xw - x)).min(2.0 * a * (xs - x) + 2.0 * a2 * (xw - xs))
