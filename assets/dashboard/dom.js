@@ -1,4 +1,4 @@
-// Small DOM helpers shared by the views: element construction, number formatting, status
+// Small DOM functions shared by the views: element construction, number formatting, status
 // badges, progress bars, error notes next to actions, and safe inlining of server SVGs.
 
 /** `h('div', {class: 'x', onclick: f}, child, ...)`: children may be strings, nodes, arrays or null. */

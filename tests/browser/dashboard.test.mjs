@@ -272,7 +272,7 @@ test('the dashboard, open server', async (t) => {
   });
 });
 
-test('the dashboard with API keys', { skip: KEYED ? false : 'the binary has no --api-key (branch limits not merged)' }, async (t) => {
+test('the dashboard with API keys', { skip: KEYED ? false : 'the binary has no --api-key' }, async (t) => {
   const { page, problems, close } = await launch();
   t.after(close);
 
