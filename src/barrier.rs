@@ -2,7 +2,7 @@
 //!
 //! Owns: `Barrier`, a CBF `h` with its gradient, either analytic (a compiled expression with its
 //! exact gradient) or a value grid (multilinear interpolation of the values, and of a precomputed
-//! central-difference gradient grid, MATH.md "The filter"). It must not solve anything: it only
+//! central-difference gradient grid, docs/method.md, "The filter"). It must not solve anything: it only
 //! answers `h(x)` and `grad h(x)`.
 
 use thiserror::Error;
@@ -87,8 +87,8 @@ impl GridBarrier {
             if !mask(node) {
                 continue;
             }
-            for i in 0..n {
-                max_abs[i] = max_abs[i].max(self.grads[node * n + i].abs() as f64);
+            for (m, g) in max_abs.iter_mut().zip(&self.grads[node * n..(node + 1) * n]) {
+                *m = m.max(g.abs() as f64);
             }
         }
         0.5 * max_abs.iter().zip(&spacings).map(|(g, h)| g * h).sum::<f64>()

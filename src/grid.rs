@@ -72,7 +72,7 @@ impl Grid {
             if a.points < 3 {
                 return Err(GridError::TooFewPoints { axis: i, points: a.points });
             }
-            if !(a.lo < a.hi) || !a.lo.is_finite() || !a.hi.is_finite() {
+            if !a.lo.is_finite() || !a.hi.is_finite() || a.lo >= a.hi {
                 return Err(GridError::EmptyRange { axis: i, lo: a.lo, hi: a.hi });
             }
             total = total.saturating_mul(a.points as u128);

@@ -1,5 +1,5 @@
 //! The persistent job queue's workers: claim a queued synthesis, run it off the async runtime,
-//! report progress, store the result (CONTRACT section 4).
+//! report progress, store the result (docs/contract.md, "Storage and jobs").
 //!
 //! Owns: the worker pool (claiming from the store, waking on new work, a reaper that re-queues jobs
 //! whose process died), `execute` (one job from claim to its final status, shared with

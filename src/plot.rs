@@ -349,7 +349,7 @@ pub fn contour(xs: &[f64], ys: &[f64], v: &[f32]) -> Vec<[(f64, f64); 2]> {
 }
 
 /// The region where the piecewise-linear interpolant of a slice is `>= 0`, as polygons: runs of
-/// cells inside along x merged into one rectangle, cells the zero level crosses clipped along
+/// cells inside along x joined into one rectangle, cells the zero level crosses clipped along
 /// it (the same crossings `contour` draws, so the shading meets the contour exactly).
 pub fn superlevel_polygons(xs: &[f64], ys: &[f64], v: &[f32]) -> Vec<Vec<(f64, f64)>> {
     let nx = xs.len();

@@ -1,4 +1,4 @@
-//! Closed-loop hybrid simulation (CONTRACT section 3, "Simulate").
+//! Closed-loop hybrid simulation (docs/contract.md, "Simulate").
 //!
 //! Owns: integrating the active mode's dynamics under a filtered nominal controller (RK4 with the
 //! control held over each step), locating guard crossings inside a step by bisection so the switch

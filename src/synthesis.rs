@@ -1,6 +1,6 @@
 //! Switch-aware CBF synthesis: Algorithm 1 of the paper and the checks of Theorem 2.
 //!
-//! Owns: turning a validated `Automaton` into every grid of CONTRACT section 2 (per mode `initial`,
+//! Owns: turning a validated `Automaton` into every grid of docs/contract.md (per mode `initial`,
 //! `local`, `safe`; per transition `safe_switching`, `unsafe_switching`, `refined`, `back_unsafe`)
 //! and the `SynthesisReport` (set volumes, solver convergence, the three Theorem 2 conditions). It
 //! is a pure function of the automaton: no storage, no HTTP, no threads beyond rayon.
@@ -93,7 +93,7 @@ pub struct Synthesis {
 }
 
 impl Synthesis {
-    /// Every grid with its CONTRACT name (`dry.initial`, `dry-ice.refined`), modes first, each in
+    /// Every grid with its name (`dry.initial`, `dry-ice.refined`), modes first, each in
     /// the order of `GridKind::MODE` and `GridKind::TRANSITION`.
     pub fn named_grids<'a>(&'a self, aut: &'a Automaton) -> Vec<(GridKey, &'a [f32])> {
         let mut out = Vec::new();
@@ -117,7 +117,7 @@ impl Synthesis {
     }
 }
 
-/// What a stored grid holds (CONTRACT section 2): three kinds per mode, four per transition. On
+/// What a stored grid holds (docs/contract.md, "What a synthesis computes"): three kinds per mode, four per transition. On
 /// the wire, in the store and in file names each is its snake_case name (`safe_switching`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

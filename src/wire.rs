@@ -1,4 +1,4 @@
-//! The JSON of the filter and simulate requests and answers (CONTRACT section 3), shared by the
+//! The JSON of the filter and simulate requests and answers (docs/contract.md), shared by the
 //! HTTP service and the command line so both answer alike.
 //!
 //! Owns: the wire types, their conversion to and from the core's plain types, and `WireError`
@@ -181,7 +181,7 @@ pub fn filter_one(
     prefix: &str,
 ) -> Result<FilterResponse, WireError> {
     let (mode, next) = filter.resolve(&req.mode, req.next.as_deref()).map_err(|e| filter_error(&e, prefix))?;
-    // The grid's box is the automaton's domain (CONTRACT section 3): a state outside it is refused
+    // The grid's box is the automaton's domain (docs/contract.md): a state outside it is refused
     // whichever CBF the query picks, analytic ones included. States of the wrong length or with
     // non-finite components get the filter's own errors below.
     let grid = &filter.automaton().grid;

@@ -1,4 +1,4 @@
-//! The command line (CONTRACT section 5): the same store and the same JSON as the HTTP API.
+//! The command line (docs/contract.md, "The command line"): the same store and the same JSON as the HTTP API.
 //!
 //! Owns: argument parsing (clap, every option with an environment variable), logging set-up,
 //! exit codes (0 success, 2 invalid input: a spec or request error, printed as

@@ -1,7 +1,7 @@
 //! The expression compiler: the strings of a spec (`f`, `g`, `cbf`, guards, ...) compiled once into
 //! fast, thread-safe functions of the state with exact gradients.
 //!
-//! Owns: the grammar of CONTRACT section 1, name resolution against a `Scope` (variables first,
+//! Owns: the grammar of docs/contract.md, "Expressions", name resolution against a `Scope` (variables first,
 //! then parameters, folded in as constants, then `pi`), errors with the character position and
 //! token at fault, constant folding, a flat register tape for evaluation, forward-mode gradients
 //! and symbolic partial derivatives. It must not know about specs, JSON paths, grids or modes: the

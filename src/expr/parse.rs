@@ -1,6 +1,6 @@
 //! Text to graph: the tokenizer and an operator-precedence parser with an explicit stack.
 //!
-//! Owns: the grammar of CONTRACT section 1 (precedence, associativity, calls and arities), name
+//! Owns: the grammar of docs/contract.md, "Expressions" (precedence, associativity, calls and arities), name
 //! resolution (variables, then parameters, then `pi`) and every error position. The parser never
 //! recurses: it keeps its pending operators on a `Vec` whose length is the nesting depth, and stops
 //! with `TooDeep` when that passes the limit. It must not evaluate or differentiate anything beyond

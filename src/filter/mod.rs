@@ -1,4 +1,4 @@
-//! The CBF-QP safety filter (CONTRACT section 3, "Filter").
+//! The CBF-QP safety filter (docs/contract.md, "The filter"; its mathematics in docs/method.md).
 //!
 //! Owns: `SafetyFilter`, built once per synthesised automaton and then queried without
 //! allocation: for a mode, a state and a nominal control it picks the CBFs of the chosen kind
@@ -321,7 +321,7 @@ impl SafetyFilter {
             CbfChoice::SwitchAware => {
                 let mf = &self.modes[query.mode];
                 for s in &mf.switch_aware {
-                    if query.next.map_or(true, |nx| nx.contains(&s.to)) {
+                    if query.next.is_none_or(|nx| nx.contains(&s.to)) {
                         push(s.barrier, &mut count)?;
                     }
                 }
@@ -390,10 +390,7 @@ pub fn near_zero_level(grid: &crate::grid::Grid, values: &[f32], cells: usize) -
     // Dilate axis by axis (separable Chebyshev dilation).
     for i in 0..n {
         let src = mask.clone();
-        for node in 0..values.len() {
-            if !src[node] {
-                continue;
-            }
+        for (node, _) in src.iter().enumerate().filter(|(_, &inside)| inside) {
             grid.unravel(node, &mut idx[..n]);
             let lo = idx[i].saturating_sub(cells);
             let hi = (idx[i] + cells).min(shape[i] - 1);

@@ -1,4 +1,4 @@
-//! The convergence rule of MATH.md, checked once per second of backward time.
+//! The convergence rule of docs/method.md, checked once per second of backward time.
 //!
 //! Owns: one snapshot of the values at the previous check and the comparison with it: how many
 //! grid points changed sign, and the largest change among points within two cells (Chebyshev

@@ -1,5 +1,5 @@
 //! The Hamilton-Jacobi level-set solver: the backward control barrier-value function (CBVF) of
-//! MATH.md on a lattice.
+//! docs/method.md on a lattice.
 //!
 //! Owns: `solve`, which integrates `dB/dt = -H(x, grad B)` from `B(x, 0) = initial` to
 //! `t = -horizon` with the control maximising,
@@ -148,7 +148,7 @@ pub enum SolveError {
     Cancelled,
 }
 
-/// Backward CBVF computation of MATH.md: start from `initial`, dB/dt = -H(x, grad B) with the
+/// Backward CBVF computation of docs/method.md: start from `initial`, dB/dt = -H(x, grad B) with the
 /// control MAXIMISING, after every full RK step B <- min(B, target). Integrate to t = -horizon or
 /// stop at convergence.
 ///

@@ -1,5 +1,5 @@
 //! The HTTP layer's one error type and its mapping to status codes and the error body
-//! `{"error": {"code", "message", "path"?, "kind"?}}` (CONTRACT section 3).
+//! `{"error": {"code", "message", "path"?, "kind"?}}` (docs/http.md, "Errors").
 //!
 //! User errors become 4xx with a message the user can act on; database and internal errors
 //! become 500s whose details go to the log, not to the client. A corrupt grid is the exception:

@@ -1,4 +1,4 @@
-//! The HTTP service (CONTRACT section 3) on axum and tokio.
+//! The HTTP service (docs/http.md) on axum and tokio.
 //!
 //! Owns: the application state handed to every handler (store, job pool, filter cache, metrics,
 //! limits), the router and its middleware (body limit, request metrics, tracing spans), the

@@ -159,7 +159,7 @@ pub async fn plot_svg(
     Ok(svg_response(svg))
 }
 
-/// `POST /v1/automata/{id}/simulate?format=json|svg&x=&y=&width=&height=`: JSON as before, or
+/// `POST /v1/automata/{id}/simulate?format=json|svg&x=&y=&width=&height=`: the JSON answer, or
 /// the simulation figure.
 pub async fn simulate(
     State(app): State<AppState>,

@@ -1,4 +1,4 @@
-//! The handlers of every route of CONTRACT section 3. Each stays short: parse, ask the store, the
+//! The handlers of every route of docs/contract.md. Each stays short: parse, ask the store, the
 //! job pool or the filter cache, answer. CPU work (large batches, simulations, grid encoding)
 //! leaves the async runtime through `spawn_blocking`.
 

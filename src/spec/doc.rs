@@ -1,4 +1,4 @@
-//! The spec exactly as POSTed (CONTRACT section 1): the serde types that accept the documented
+//! The spec exactly as POSTed (docs/contract.md, "The spec"): the serde types that accept the documented
 //! JSON and nothing else, their defaults, and the parse that puts a JSON pointer on every error.
 //!
 //! Owns: `SpecDoc` and its parts, and `SpecDoc::from_json`. It must not check meaning (names,
@@ -13,7 +13,7 @@ use serde_json::Value;
 
 use super::error::{escape_pointer, SpecError, SpecErrorKind};
 
-/// The spec exactly as POSTed (CONTRACT section 1). Unknown fields are refused.
+/// The spec exactly as POSTed (docs/contract.md, "The spec"). Unknown fields are refused.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SpecDoc {
@@ -95,7 +95,7 @@ pub struct SolverDoc {
     pub tolerance: f64,
     #[serde(default = "default_cfl")]
     pub cfl: f64,
-    /// Stop a solve once it has converged (MATH.md); false runs every solve to `horizon`.
+    /// Stop a solve once it has converged (docs/method.md); false runs every solve to `horizon`.
     #[serde(default = "default_true")]
     pub stop_on_convergence: bool,
 }

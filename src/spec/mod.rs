@@ -1,4 +1,4 @@
-//! The automaton spec: the JSON wire format of CONTRACT section 1 and its validation.
+//! The automaton spec: the JSON wire format of docs/contract.md and its validation.
 //!
 //! Owns: the serde types that accept exactly the documented JSON (`SpecDoc`), the typed
 //! `SpecError` (kind, JSON pointer path, message), the canonical form and content id of a spec,

@@ -1,4 +1,4 @@
-//! The SQLite store: specs, synthesis jobs, computed grids and reports (CONTRACT section 4).
+//! The SQLite store: specs, synthesis jobs, computed grids and reports (docs/contract.md, "Storage and jobs").
 //!
 //! Owns: the connection pool (WAL, busy timeout, foreign keys, synchronous FULL), the embedded
 //! migrations in `migrations/`, every SQL statement of the crate, the encoding of grids (raw

@@ -1,4 +1,4 @@
-//! The quadratic program at the heart of the CBF safety filter (MATH.md, "The filter"):
+//! The quadratic program at the heart of the CBF safety filter (docs/method.md, "The filter"):
 //!
 //! ```text
 //! minimise    |u - u_nom|^2          over u in R^m
