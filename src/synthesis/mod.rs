@@ -1,0 +1,302 @@
+//! Switch-aware CBF synthesis: Algorithm 1 of the paper and the checks of Theorem 2.
+//!
+//! Owns: turning a validated `Automaton` into every grid of docs/contract.md (per mode `initial`,
+//! `local`, `safe`; per transition `safe_switching`, `unsafe_switching`, `refined`, `back_unsafe`)
+//! and the `SynthesisReport` (set volumes, solver convergence, the three Theorem 2 conditions). It
+//! is a pure function of the automaton: no storage, no HTTP, no threads beyond rayon.
+//!
+//! The parts: `grids` (names and containers), `report` (the report's shape), `theorem2` (the
+//! checks); this file runs the solves in order.
+
+mod grids;
+mod report;
+mod theorem2;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use serde::Serialize;
+use thiserror::Error;
+
+use crate::grid::{Grid, MAX_AXES};
+use crate::levelset::{self, ControlAffine, SolveError, SolveReport};
+use crate::sets::min_grids;
+use crate::spec::{Automaton, Mode};
+
+pub use grids::{GridKey, GridKind, ModeGrids, Synthesis, TransitionGrids};
+pub use report::{
+    FeasibilityCheck, ModeReport, NonEmptyCheck, SetVolume, SolveSummary, SwitchCheck, SynthesisReport, TheoremChecks,
+    TransitionReport,
+};
+
+/// Why a synthesis could not be completed.
+#[derive(Debug, Error)]
+pub enum SynthesisError {
+    #[error("mode `{mode}`: {what} is not finite at grid point {point:?} (state {state:?})")]
+    NonFinite { mode: String, what: String, point: Vec<usize>, state: Vec<f64> },
+    #[error("{stage}: {source}")]
+    Solver { stage: String, source: SolveError },
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// What a running synthesis reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct SynthesisProgress {
+    /// Overall fraction done, 0 to 1.
+    pub fraction: f64,
+    /// The solve currently running, for example `refine dry-ice`.
+    pub stage: String,
+    pub step: usize,
+    pub residual: Option<f64>,
+}
+
+/// Runs Algorithm 1 on `aut`. `on_progress` may be called from several threads; `cancel` stops
+/// the synthesis within one solver step.
+pub fn synthesize(
+    aut: &Automaton,
+    on_progress: &(dyn Fn(&SynthesisProgress) + Sync),
+    cancel: &AtomicBool,
+) -> Result<Synthesis, SynthesisError> {
+    let started = Instant::now();
+    let grid = &aut.grid;
+    let refine_count = aut.modes.iter().filter(|m| m.refine_cbf).count();
+    let total_solves = (refine_count + aut.transitions.len()).max(1);
+    let tracker = ProgressTracker { total: total_solves, done: Mutex::new(vec![0.0; total_solves]) };
+
+    // Dynamics must be finite everywhere on the grid before anything is solved.
+    for mode in &aut.modes {
+        check_dynamics(grid, mode)?;
+    }
+
+    // Step 1: local CBFs, the modes in parallel.
+    let mut refine_slots = vec![None; aut.modes.len()];
+    for (slot, q) in aut.modes.iter().enumerate().filter(|(_, m)| m.refine_cbf).map(|(q, _)| q).enumerate() {
+        refine_slots[q] = Some(slot);
+    }
+    let step1: Vec<Result<(ModeGrids, Option<SolveSummary>), SynthesisError>> = {
+        use rayon::prelude::*;
+        aut.modes
+            .par_iter()
+            .enumerate()
+            .map(|(q, mode)| {
+                let initial = grid.sample(|x| mode.cbf.eval(x));
+                check_finite(grid, &initial, &mode.name, "cbf")?;
+                match (mode.refine_cbf, refine_slots[q]) {
+                    (true, Some(slot)) => {
+                        let constraint = mode.constraint.as_ref().expect("validated: refine_cbf has a constraint");
+                        let target = grid.sample(|x| constraint.eval(x));
+                        check_finite(grid, &target, &mode.name, "constraint")?;
+                        let stage = format!("refine {}", mode.name);
+                        let (local, report) =
+                            run_solve(aut, mode, &initial, &target, &stage, slot, &tracker, on_progress, cancel)?;
+                        Ok((ModeGrids { initial, local, safe: Vec::new() }, Some(SolveSummary::from(&report))))
+                    }
+                    _ => Ok((ModeGrids { local: initial.clone(), initial, safe: Vec::new() }, None)),
+                }
+            })
+            .collect()
+    };
+    let mut modes = Vec::with_capacity(aut.modes.len());
+    let mut refinements = Vec::with_capacity(aut.modes.len());
+    for r in step1 {
+        let (g, rep) = r?;
+        modes.push(g);
+        refinements.push(rep);
+    }
+
+    // Step 2: every transition, in parallel where cores allow.
+    let guards: Vec<Vec<f32>> = aut.transitions.iter().map(|t| t.guard.sample(grid)).collect();
+    for (k, g) in guards.iter().enumerate() {
+        check_finite(grid, g, &aut.modes[aut.transitions[k].from].name, "the guard")?;
+    }
+    let results: Vec<Result<(TransitionGrids, SolveReport), SynthesisError>> = {
+        use rayon::prelude::*;
+        (0..aut.transitions.len())
+            .into_par_iter()
+            .map(|k| {
+                let t = &aut.transitions[k];
+                let h_q = &modes[t.from].local;
+                let h_next = &modes[t.to].local;
+                let guard = &guards[k];
+                let mut l = vec![0f32; grid.len()];
+                let mut safe_switching = vec![0f32; grid.len()];
+                let mut unsafe_switching = vec![0f32; grid.len()];
+                for i in 0..grid.len() {
+                    l[i] = h_q[i].min((-guard[i]).max(h_next[i]));
+                    safe_switching[i] = guard[i].min(h_q[i]).min(h_next[i]);
+                    unsafe_switching[i] = guard[i].min(h_q[i]).min(-h_next[i]);
+                }
+                let initial = min_grids(h_q, &l);
+                let stage = format!("refine {}-{}", aut.modes[t.from].name, aut.modes[t.to].name);
+                let (refined, report) = run_solve(
+                    aut,
+                    &aut.modes[t.from],
+                    &initial,
+                    &l,
+                    &stage,
+                    refine_count + k,
+                    &tracker,
+                    on_progress,
+                    cancel,
+                )?;
+                let back_unsafe: Vec<f32> = h_q.iter().zip(&refined).map(|(h, r)| h.min(-r)).collect();
+                Ok((TransitionGrids { refined, safe_switching, unsafe_switching, back_unsafe }, report))
+            })
+            .collect()
+    };
+    let mut transitions = Vec::with_capacity(results.len());
+    let mut solves = Vec::with_capacity(results.len());
+    for r in results {
+        let (g, rep) = r?;
+        transitions.push(g);
+        solves.push(rep);
+    }
+
+    // C*_q: the pointwise minimum of the refined CBFs of q's outgoing transitions.
+    for (q, mode_grids) in modes.iter_mut().enumerate() {
+        let mut safe: Option<Vec<f32>> = None;
+        for k in aut.outgoing(q) {
+            safe = Some(match safe {
+                None => transitions[k].refined.clone(),
+                Some(s) => min_grids(&s, &transitions[k].refined),
+            });
+        }
+        mode_grids.safe = safe.unwrap_or_else(|| mode_grids.local.clone());
+    }
+
+    let theorem2 = theorem2::theorem2_checks(aut, &modes, &transitions, &guards);
+    let report = SynthesisReport {
+        grid_points: grid.len(),
+        shape: grid.shape().to_vec(),
+        modes: aut
+            .modes
+            .iter()
+            .enumerate()
+            .map(|(q, m)| ModeReport {
+                name: m.name.clone(),
+                initial: SetVolume::of(&modes[q].initial),
+                local: SetVolume::of(&modes[q].local),
+                safe: SetVolume::of(&modes[q].safe),
+                refinement: refinements[q].clone(),
+            })
+            .collect(),
+        transitions: aut
+            .transitions
+            .iter()
+            .enumerate()
+            .map(|(k, t)| TransitionReport {
+                from: aut.modes[t.from].name.clone(),
+                to: aut.modes[t.to].name.clone(),
+                guard: SetVolume::of(&guards[k]),
+                safe_switching: SetVolume::of(&transitions[k].safe_switching),
+                unsafe_switching: SetVolume::of(&transitions[k].unsafe_switching),
+                refined: SetVolume::of(&transitions[k].refined),
+                back_unsafe: SetVolume::of(&transitions[k].back_unsafe),
+                solve: SolveSummary::from(&solves[k]),
+            })
+            .collect(),
+        theorem2,
+        seconds: started.elapsed().as_secs_f64(),
+    };
+    on_progress(&SynthesisProgress { fraction: 1.0, stage: "done".into(), step: 0, residual: None });
+    Ok(Synthesis { shape: grid.shape().to_vec(), modes, transitions, report })
+}
+
+struct ProgressTracker {
+    total: usize,
+    done: Mutex<Vec<f64>>,
+}
+
+impl ProgressTracker {
+    fn update(&self, slot: usize, fraction: f64) -> f64 {
+        let mut done = self.done.lock().unwrap_or_else(|e| e.into_inner());
+        done[slot] = fraction.clamp(0.0, 1.0);
+        done.iter().sum::<f64>() / self.total as f64
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_solve(
+    aut: &Automaton,
+    mode: &Mode,
+    initial: &[f32],
+    target: &[f32],
+    stage: &str,
+    slot: usize,
+    tracker: &ProgressTracker,
+    on_progress: &(dyn Fn(&SynthesisProgress) + Sync),
+    cancel: &AtomicBool,
+) -> Result<(Vec<f32>, SolveReport), SynthesisError> {
+    if cancel.load(Ordering::Relaxed) {
+        return Err(SynthesisError::Cancelled);
+    }
+    let mut callback = |p: &levelset::Progress| {
+        let overall = tracker.update(slot, p.fraction);
+        on_progress(&SynthesisProgress {
+            fraction: overall,
+            stage: stage.to_string(),
+            step: p.step,
+            residual: p.residual,
+        });
+        !cancel.load(Ordering::Relaxed)
+    };
+    let result = levelset::solve(&aut.grid, mode, initial, target, &aut.solver, &mut callback);
+    tracker.update(slot, 1.0);
+    match result {
+        Ok(r) => Ok(r),
+        Err(SolveError::Cancelled) => Err(SynthesisError::Cancelled),
+        Err(e) => Err(SynthesisError::Solver { stage: stage.to_string(), source: e }),
+    }
+}
+
+fn locate(grid: &Grid, node: usize) -> (Vec<usize>, Vec<f64>) {
+    let n = grid.ndim();
+    let mut idx = vec![0usize; n];
+    let mut x = vec![0f64; n];
+    grid.unravel(node, &mut idx);
+    grid.point(node, &mut x);
+    (idx, x)
+}
+
+fn check_finite(grid: &Grid, values: &[f32], mode: &str, what: &str) -> Result<(), SynthesisError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(node) => {
+            let (point, state) = locate(grid, node);
+            Err(SynthesisError::NonFinite { mode: mode.into(), what: what.into(), point, state })
+        }
+    }
+}
+
+fn check_dynamics(grid: &Grid, mode: &Mode) -> Result<(), SynthesisError> {
+    use rayon::prelude::*;
+    let n = grid.ndim();
+    let m = mode.n_controls();
+    let bad = (0..grid.len()).into_par_iter().find_first(|&node| {
+        let mut x = [0f64; MAX_AXES];
+        grid.point(node, &mut x[..n]);
+        let mut f = [0f64; MAX_AXES];
+        let mut g = vec![0f64; n * m];
+        mode.eval(&x[..n], &mut f[..n], &mut g);
+        !(f[..n].iter().all(|v| v.is_finite()) && g.iter().all(|v| v.is_finite()))
+    });
+    match bad {
+        None => Ok(()),
+        Some(node) => {
+            let (point, state) = locate(grid, node);
+            let mut f = vec![0f64; n];
+            let mut g = vec![0f64; n * m];
+            mode.eval(&state, &mut f, &mut g);
+            let what = match f.iter().position(|v| !v.is_finite()) {
+                Some(i) => format!("f[{i}]"),
+                None => {
+                    let k = g.iter().position(|v| !v.is_finite()).unwrap_or(0);
+                    format!("g[{}][{}]", k / m.max(1), k % m.max(1))
+                }
+            };
+            Err(SynthesisError::NonFinite { mode: mode.name.clone(), what, point, state })
+        }
+    }
+}
