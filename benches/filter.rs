@@ -6,7 +6,7 @@ use std::sync::atomic::AtomicBool;
 use criterion::{black_box, criterion_group, Criterion};
 use hycbf::filter::qp::{self, BoxQp};
 use hycbf::filter::{CbfChoice, FilterOutput, Query};
-use hycbf::{synthesize, Automaton, FilterConfig, SafetyFilter};
+use hycbf::{synthesize, Automaton, SafetyFilter};
 use hycbf_testkit::stats::percentile;
 use serde_json::{json, Value};
 
@@ -33,7 +33,7 @@ fn acc_with_surfaces(k: usize) -> SafetyFilter {
     spec["transitions"] = json!(transitions);
     let aut = Automaton::from_json(spec.to_string().as_bytes()).unwrap();
     let syn = synthesize(&aut, &|_| {}, &AtomicBool::new(false)).unwrap();
-    SafetyFilter::new(aut, &syn, FilterConfig::default())
+    SafetyFilter::new(aut, &syn)
 }
 
 fn bench(c: &mut Criterion) {
@@ -53,7 +53,7 @@ fn bench(c: &mut Criterion) {
         });
         // The same QP through clarabel (setup included), as a baseline.
         let a: Vec<f64> = out.constraints.iter().map(|c| c.lg_h[0]).collect();
-        let b: Vec<f64> = out.constraints.iter().map(|c| -(c.lf_h + 5.0 * (c.h - c.delta))).collect();
+        let b: Vec<f64> = out.constraints.iter().map(|c| -(c.lf_h + 5.0 * c.h)).collect();
         let mode = &f.automaton().modes[0];
         let p = BoxQp { u_nom: &u_nom, lo: &mode.u_min, hi: &mode.u_max, a: &a, b: &b };
         let mut u = [0.0];

@@ -77,21 +77,52 @@ impl GridBarrier {
         (self.values.len() + self.grads.len()) * 4
     }
 
-    /// A bound on how far the multilinear value can stray across one cell: half the sum over axes
-    /// of the largest |dB/dx_i| on the grid times the spacing. Used as a soundness margin.
-    pub fn half_cell_lipschitz_margin(&self, mask: impl Fn(usize) -> bool) -> f64 {
-        let n = self.grid.ndim();
-        let spacings = self.grid.spacings();
-        let mut max_abs = vec![0f64; n];
+    /// Across the boundary of a set (`breaks >= 0` inside, sampled on the grid; a guard), takes
+    /// one-sided differences instead of central ones: along an axis where a node and its
+    /// neighbour lie on different sides, the node's derivative is the difference towards that
+    /// neighbour, so that the gradient in the cell that meets the boundary is the slope of that
+    /// cell. A refined CBF drops across its guard (from the value before the switch to the next
+    /// mode's value on it); a central difference would average the drop with the slope beyond it
+    /// and let the filter see it half as steep as it is. Nodes with a neighbour across on both
+    /// sides of an axis keep their central difference.
+    pub fn one_sided_across(&mut self, breaks: &[f32]) {
+        assert_eq!(breaks.len(), self.values.len(), "the boundary must be sampled on the grid");
+        let grid = &self.grid;
+        let n = grid.ndim();
+        let spacings = grid.spacings();
+        let strides = grid.strides().to_vec();
+        let shape = grid.shape().to_vec();
+        let mut idx = [0usize; MAX_AXES];
         for node in 0..self.values.len() {
-            if !mask(node) {
-                continue;
-            }
-            for (m, g) in max_abs.iter_mut().zip(&self.grads[node * n..(node + 1) * n]) {
-                *m = m.max(g.abs() as f64);
+            grid.unravel(node, &mut idx[..n]);
+            let inside = breaks[node] >= 0.0;
+            for i in 0..n {
+                let (k, len, st) = (idx[i], shape[i], strides[i]);
+                let periodic = grid.axis(i).periodic;
+                let up = if k + 1 < len {
+                    Some(node + st)
+                } else if periodic {
+                    Some(node + st - len * st)
+                } else {
+                    None
+                };
+                let down = if k > 0 {
+                    Some(node - st)
+                } else if periodic {
+                    Some(node + (len - 1) * st)
+                } else {
+                    None
+                };
+                let across = |j: Option<usize>| j.filter(|&j| (breaks[j] >= 0.0) != inside);
+                let v = |j: usize| self.values[j] as f64;
+                let d = match (across(up), across(down)) {
+                    (Some(j), None) => (v(j) - v(node)) / spacings[i],
+                    (None, Some(j)) => (v(node) - v(j)) / spacings[i],
+                    _ => continue,
+                };
+                self.grads[node * n + i] = d as f32;
             }
         }
-        0.5 * max_abs.iter().zip(&spacings).map(|(g, h)| g * h).sum::<f64>()
     }
 
     /// Multilinear value and gradient at `x`; `grad` has `n` entries.

@@ -293,7 +293,7 @@ pub fn run_with(obtain: &mut dyn FnMut(&Automaton) -> Result<Synthesis, String>,
             synthesis.report.seconds,
             if checks.holds { "holds" } else { "does not hold on every node (see the report)" }
         );
-        let filter = SafetyFilter::new(aut.clone(), &synthesis, crate::filter::FilterConfig::default());
+        let filter = SafetyFilter::new(aut.clone(), &synthesis);
         let case_rows = run_case(if case == "acc" { "acc" } else { "dubins" }, &filter, scenario)?;
         files.extend(figures(case, &aut, &synthesis, &case_rows, plane, out)?);
         rows.extend(case_rows);

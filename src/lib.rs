@@ -50,7 +50,7 @@ pub mod store;
 pub mod synthesis;
 pub mod wire;
 
-pub use filter::{CbfChoice, FilterConfig, SafetyFilter};
+pub use filter::{CbfChoice, SafetyFilter};
 pub use grid::{Axis, Grid, ValueGrid};
 pub use spec::{Automaton, SpecError, SpecErrorKind};
 pub use synthesis::{synthesize, Synthesis, SynthesisReport};

@@ -1,8 +1,11 @@
 //! Monte-Carlo closed-loop safety check.
 //!
-//! Owns: drawing random initial states inside `C*_q` of a mode and random nominal controllers,
-//! simulating a controller from each, and counting constraint violations and switches that land
-//! outside the next mode's safe set `C_q'`. It must not change the filter or the simulator.
+//! Owns: drawing random initial states inside the certified set `C*_q` of a mode (what the filter
+//! enforces there) and random nominal controllers, simulating a controller from each, and counting
+//! what a user judges the certificate by: constraint violations, steps whose filter answer was
+//! infeasible, switches outside the safe switching set, and chatter (steps at which a control
+//! jumps by more than half its range within one mode). It must not change the filter or the
+//! simulator.
 
 use crate::barrier::Barrier;
 use crate::expr::{Expr, Limits, Scope};
@@ -43,15 +46,45 @@ pub struct McConfig {
 }
 
 /// The figures of one controller.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct McStats {
     pub runs: usize,
+    /// Runs whose constraint went below zero (by more than the simulation's tolerance).
     pub violated: usize,
+    /// Runs with at least one infeasible filter answer, and those answers in all.
+    pub infeasible_runs: usize,
+    pub infeasible_steps: usize,
+    /// Filter answers in all.
+    pub steps: usize,
     pub switches: usize,
+    /// Switches outside the safe switching set `Guard ∩ C_q ∩ C_q'`.
+    pub switched_outside_safe: usize,
     /// Switches at which the next mode's local CBF was negative.
     pub switched_outside_next: usize,
+    /// Steps within one mode at which some control moved by more than half its range.
+    pub chatter_steps: usize,
     pub min_constraint: f64,
     pub min_h_next: f64,
+}
+
+impl McStats {
+    /// `chatter_steps / steps`.
+    pub fn chatter_share(&self) -> f64 {
+        self.chatter_steps as f64 / self.steps.max(1) as f64
+    }
+}
+
+/// Steps of a trajectory at which some control moved by more than half its range while the mode
+/// stayed the same (a switch changes the box, and with it the control).
+pub fn chatter_steps(aut: &crate::spec::Automaton, t: &crate::simulate::Trajectory) -> usize {
+    (1..t.u.len())
+        .filter(|&k| {
+            t.mode[k] == t.mode[k - 1] && {
+                let m = &aut.modes[t.mode[k]];
+                (0..t.u[k].len()).any(|j| (t.u[k][j] - t.u[k - 1][j]).abs() > 0.5 * (m.u_max[j] - m.u_min[j]))
+            }
+        })
+        .count()
 }
 
 /// Draws `samples` initial states uniformly from `C*_q` (the mode's safe set, by rejection on the
@@ -95,8 +128,9 @@ pub fn draw_cases(filter: &SafetyFilter, cfg: &McConfig) -> Vec<(Vec<f64>, Vec<E
     out
 }
 
-/// Simulates `controller` from every case and counts what went wrong.
+/// Simulates `controller` from every case (in parallel) and counts what went wrong.
 pub fn run(filter: &SafetyFilter, cfg: &McConfig, cases: &[(Vec<f64>, Vec<Expr>)], controller: Controller) -> McStats {
+    use rayon::prelude::*;
     let aut = filter.automaton();
     let vars: Vec<&str> = aut.states.iter().map(String::as_str).collect();
     let params: Vec<(&str, f64)> = aut.params.iter().map(|(k, v)| (k.as_str(), *v)).collect();
@@ -104,32 +138,49 @@ pub fn run(filter: &SafetyFilter, cfg: &McConfig, cases: &[(Vec<f64>, Vec<Expr>)
         .stop
         .as_ref()
         .map(|s| Expr::compile(s, &Scope { vars: &vars, params: &params }, &Limits::default()).expect("valid stop"));
-    let mut stats = McStats { min_constraint: f64::INFINITY, min_h_next: f64::INFINITY, ..McStats::default() };
-    for (x, nominal) in cases {
-        let sim = Simulation {
-            mode: cfg.mode,
-            state: x.clone(),
-            controller,
-            nominal: nominal.clone(),
-            dt: cfg.dt,
-            t_end: cfg.t_end,
-            stop: stop.clone(),
-        };
-        let Ok(t) = simulate(filter, &sim) else { continue };
-        stats.runs += 1;
-        if t.metrics.violated {
-            stats.violated += 1;
-        }
-        if let Some(c) = t.metrics.min_constraint {
-            stats.min_constraint = stats.min_constraint.min(c);
-        }
-        for s in &t.switches {
-            stats.switches += 1;
-            stats.min_h_next = stats.min_h_next.min(s.h_next);
-            if s.h_next < 0.0 {
-                stats.switched_outside_next += 1;
+    let empty = || McStats { min_constraint: f64::INFINITY, min_h_next: f64::INFINITY, ..McStats::default() };
+    cases
+        .par_iter()
+        .map(|(x, nominal)| {
+            let mut stats = empty();
+            let sim = Simulation {
+                mode: cfg.mode,
+                state: x.clone(),
+                controller,
+                nominal: nominal.clone(),
+                dt: cfg.dt,
+                t_end: cfg.t_end,
+                stop: stop.clone(),
+            };
+            let Ok(t) = simulate(filter, &sim) else { return stats };
+            stats.runs = 1;
+            stats.violated = usize::from(t.metrics.violated);
+            stats.steps = t.t.len();
+            stats.infeasible_steps = t.metrics.infeasible_steps;
+            stats.infeasible_runs = usize::from(t.metrics.infeasible_steps > 0);
+            stats.chatter_steps = chatter_steps(aut, &t);
+            if let Some(c) = t.metrics.min_constraint {
+                stats.min_constraint = c;
             }
-        }
-    }
-    stats
+            for s in &t.switches {
+                stats.switches += 1;
+                stats.min_h_next = stats.min_h_next.min(s.h_next);
+                stats.switched_outside_next += usize::from(s.h_next < 0.0);
+                stats.switched_outside_safe += usize::from(!s.in_safe_switching_set);
+            }
+            stats
+        })
+        .reduce(empty, |a, b| McStats {
+            runs: a.runs + b.runs,
+            violated: a.violated + b.violated,
+            infeasible_runs: a.infeasible_runs + b.infeasible_runs,
+            infeasible_steps: a.infeasible_steps + b.infeasible_steps,
+            steps: a.steps + b.steps,
+            switches: a.switches + b.switches,
+            switched_outside_safe: a.switched_outside_safe + b.switched_outside_safe,
+            switched_outside_next: a.switched_outside_next + b.switched_outside_next,
+            chatter_steps: a.chatter_steps + b.chatter_steps,
+            min_constraint: a.min_constraint.min(b.min_constraint),
+            min_h_next: a.min_h_next.min(b.min_h_next),
+        })
 }

@@ -158,6 +158,7 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
     let mut out = FilterOutput::with_controls(m);
     let mut u_nom = vec![0f64; m];
     let mut grad = vec![0f64; n];
+    let tolerances: Vec<f64> = (0..aut.modes.len()).map(|q| violation_tolerance(aut, q)).collect();
 
     // A state already inside a guard switches at once.
     take_switches(filter, &mut q, &x, t, &mut traj.switches, &mut grad);
@@ -167,7 +168,7 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
         if let Some(c) = constraint {
             let mc = traj.metrics.min_constraint.get_or_insert(c);
             *mc = mc.min(c);
-            if c < 0.0 {
+            if c < -tolerances[q] {
                 traj.metrics.violated = true;
             }
         }
@@ -278,6 +279,40 @@ fn take_switches(
         });
         *q = tr.to;
         visited[*q] = true;
+    }
+}
+
+/// How far below zero a mode's `constraint` may read before a run counts as violating it: a
+/// millionth of the constraint's range over the grid's corners and centre. A filter that holds its
+/// control for a step can leave the boundary of a set by a few parts in a million where a CBF
+/// touches its constraint (the ACC example's local CBFs meet `d - Th v = 0` at `v = v0`); the run's
+/// `min_constraint` shows the exact value.
+pub fn violation_tolerance(aut: &crate::spec::Automaton, q: usize) -> f64 {
+    let Some(c) = aut.modes[q].constraint.as_ref() else { return 0.0 };
+    let n = aut.states.len();
+    let axes = aut.grid.axes();
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut x = vec![0f64; n];
+    for corner in 0..=(1usize << n) {
+        for (i, a) in axes.iter().enumerate() {
+            x[i] = if corner == 1 << n {
+                0.5 * (a.lo + a.hi)
+            } else if corner >> i & 1 == 1 {
+                a.hi
+            } else {
+                a.lo
+            };
+        }
+        let v = c.eval(&x);
+        if v.is_finite() {
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+    }
+    if hi > lo {
+        1e-6 * (hi - lo)
+    } else {
+        0.0
     }
 }
 

@@ -109,8 +109,6 @@ pub struct ConstraintDoc {
     pub lf_h: f64,
     pub lg_h: Vec<f64>,
     pub slack: f64,
-    /// The soundness margin enforced on this CBF (`h >= delta`).
-    pub delta: f64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -231,7 +229,6 @@ pub fn filter_one(
                 lf_h: c.lf_h,
                 lg_h: c.lg_h[..m].to_vec(),
                 slack: c.slack,
-                delta: c.delta,
             })
             .collect(),
     })

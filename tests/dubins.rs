@@ -7,7 +7,7 @@ use std::sync::atomic::AtomicBool;
 
 use hycbf::demo::{dubins_scenario, DUBINS_SPEC};
 use hycbf::wire::{self, ControllerDoc};
-use hycbf::{synthesize, Automaton, FilterConfig, SafetyFilter};
+use hycbf::{synthesize, Automaton, SafetyFilter};
 
 fn check(spec: &str) {
     let aut = Automaton::from_json(spec.as_bytes()).unwrap();
@@ -15,7 +15,7 @@ fn check(spec: &str) {
     let syn = synthesize(&aut, &|_| {}, &AtomicBool::new(false)).unwrap();
     println!("synthesis of {:?}: {:.1} s", aut.grid.shape(), started.elapsed().as_secs_f64());
     println!("{}", serde_json::to_string(&syn.report).unwrap());
-    let f = SafetyFilter::new(aut, &syn, FilterConfig::default());
+    let f = SafetyFilter::new(aut, &syn);
     let unaware = wire::simulate(&f, &dubins_scenario(ControllerDoc::SwitchUnaware)).unwrap();
     let aware = wire::simulate(&f, &dubins_scenario(ControllerDoc::SwitchAware)).unwrap();
     for (name, r) in [("unaware", &unaware), ("aware", &aware)] {

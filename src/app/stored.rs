@@ -6,7 +6,7 @@
 //! building a filter), which runs off the async runtime. It must not cache: the HTTP layer keeps
 //! its filters and decoded grids in memory, the command line reads once.
 
-use crate::filter::{FilterConfig, SafetyFilter};
+use crate::filter::SafetyFilter;
 use crate::spec::Automaton;
 use crate::store::{decode_synthesis, EncodedGrid, JobStatus, Store, StoreError};
 use crate::synthesis::GridKey;
@@ -73,7 +73,7 @@ pub async fn checked_grids(store: &Store, id: &str, keys: &[GridKey]) -> Result<
 pub fn build_filter(id: &str, spec: &str, grids: &[EncodedGrid], report: &str) -> Result<SafetyFilter, StoreError> {
     let aut = compile_stored_spec(id, spec)?;
     let synthesis = decode_synthesis(&aut, id, grids, report)?;
-    Ok(SafetyFilter::new(aut, &synthesis, FilterConfig::default()))
+    Ok(SafetyFilter::new(aut, &synthesis))
 }
 
 /// The safety filter of automaton `id`, built from the store (grids decoded and verified,

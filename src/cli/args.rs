@@ -62,12 +62,40 @@ pub enum Command {
     },
     /// Draw a slice of an automaton's grids as SVG, as GET /v1/automata/{id}/plot.svg does.
     Plot(PlotArgs),
+    /// Monte-Carlo check of a synthesised automaton: random states of the certified set of a mode,
+    /// random nominal controllers, the chosen controller; prints the counts as JSON.
+    Montecarlo(MonteCarloArgs),
     /// The paper's two case studies end to end: synthesis, three controllers, a table, plots.
     Demo {
         /// Where the plots go.
         #[arg(long, default_value = "demo-out")]
         out: PathBuf,
     },
+}
+
+/// `hycbf montecarlo`: the size and seed of the check.
+#[derive(Debug, Args)]
+pub struct MonteCarloArgs {
+    /// The automaton id.
+    pub id: String,
+    /// The mode the runs start in (default: the first).
+    #[arg(long)]
+    pub mode: Option<String>,
+    /// Number of runs.
+    #[arg(long, default_value_t = 1000)]
+    pub runs: usize,
+    /// Seed of the random states and controllers (the same seed draws the same runs).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Control period: the filter answers once per step and its control is held.
+    #[arg(long, default_value_t = 0.05)]
+    pub dt: f64,
+    /// Length of every run, seconds.
+    #[arg(long, default_value_t = 20.0)]
+    pub t_end: f64,
+    /// The controller: switch_aware, switch_unaware or global.
+    #[arg(long, default_value = "switch_aware")]
+    pub controller: String,
 }
 
 /// `hycbf plot`: the query parameters of `plot.svg` as flags.

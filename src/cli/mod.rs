@@ -22,7 +22,7 @@ use std::io::Write as _;
 use std::path::Path;
 use std::process::ExitCode;
 
-pub use args::{Cli, Command, PlotArgs, ServeArgs, SimulateFigureArgs};
+pub use args::{Cli, Command, MonteCarloArgs, PlotArgs, ServeArgs, SimulateFigureArgs};
 pub use validate::summary;
 
 use crate::app::{require_succeeded, AppError};
@@ -154,6 +154,7 @@ async fn dispatch(cli: Cli) -> Result<(), CliError> {
         Command::Filter { id, request } => stored::filter(&db, &id, &request).await,
         Command::Simulate { id, request, figure } => stored::simulate(&db, &id, &request, figure).await,
         Command::Plot(args) => stored::plot(&db, args).await,
+        Command::Montecarlo(args) => stored::montecarlo(&db, args).await,
         Command::Demo { out } => synth::demo(&db, &out).await,
     }
 }

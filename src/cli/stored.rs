@@ -7,7 +7,9 @@
 
 use std::path::Path;
 
-use super::{open_succeeded, print_json, read_file, write_output, CliError, PlotArgs, SimulateFigureArgs};
+use super::{
+    open_succeeded, print_json, read_file, write_output, CliError, MonteCarloArgs, PlotArgs, SimulateFigureArgs,
+};
 use crate::app::{self, stored_automaton, stored_grids};
 use crate::figures::{self, FigureError, FigureQuery, Format};
 use crate::filter::SafetyFilter;
@@ -126,4 +128,61 @@ pub(super) async fn plot(db: &Path, args: PlotArgs) -> Result<(), CliError> {
     .await;
     store.close().await;
     write_output(args.output.as_deref(), &result?)
+}
+
+pub(super) async fn montecarlo(db: &Path, args: MonteCarloArgs) -> Result<(), CliError> {
+    use crate::montecarlo::{draw_cases, run, McConfig};
+    use crate::simulate::Controller;
+    let controller = match args.controller.as_str() {
+        "switch_aware" => Controller::SwitchAware,
+        "switch_unaware" => Controller::SwitchUnaware,
+        "global" => Controller::Global,
+        other => {
+            return Err(CliError::Input {
+                message: format!("unknown controller `{other}`: choose switch_aware, switch_unaware or global"),
+                path: Some("--controller".into()),
+            })
+        }
+    };
+    if !(args.dt.is_finite() && args.dt > 0.0 && args.t_end.is_finite() && args.t_end >= args.dt) {
+        return Err(CliError::Input {
+            message: format!("--dt ({}) and --t-end ({}) must be positive with t_end >= dt", args.dt, args.t_end),
+            path: Some("--dt".into()),
+        });
+    }
+    let filter = load_filter(db, &args.id).await?;
+    let aut = filter.automaton();
+    let mode = match &args.mode {
+        None => 0,
+        Some(name) => aut.mode_index(name).ok_or_else(|| CliError::Input {
+            message: format!(
+                "there is no mode named `{name}`; the modes are {}",
+                aut.modes.iter().map(|m| format!("`{}`", m.name)).collect::<Vec<_>>().join(", ")
+            ),
+            path: Some("--mode".into()),
+        })?,
+    };
+    if controller == Controller::Global && !filter.has_global() {
+        return Err(CliError::Input {
+            message: "this automaton has no global_cbf".into(),
+            path: Some("--controller".into()),
+        });
+    }
+    let cfg = McConfig { mode, samples: args.runs, seed: args.seed, dt: args.dt, t_end: args.t_end, stop: None };
+    let cases = draw_cases(&filter, &cfg);
+    let started = std::time::Instant::now();
+    let stats = run(&filter, &cfg, &cases, controller);
+    let doc = serde_json::json!({
+        "automaton": args.id,
+        "mode": aut.modes[mode].name,
+        "controller": args.controller,
+        "seed": args.seed,
+        "dt": args.dt,
+        "t_end": args.t_end,
+        "drawn": cases.len(),
+        "stats": stats,
+        "chatter_share": stats.chatter_share(),
+        "seconds": started.elapsed().as_secs_f64(),
+    });
+    print_json(&doc)
 }

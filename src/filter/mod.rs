@@ -6,15 +6,12 @@
 //! `grad h (f_q + g_q u) + alpha (h - delta) >= 0` and solves `min |u - u_nom|^2` over the box
 //! with them (`qp`). It must not know about HTTP or storage.
 //!
-//! Soundness margin `delta`. A grid CBF is exact only at its nodes; between them multilinear
-//! interpolation misplaces the zero level by up to about half a cell, and more across the guard's
-//! kink. For every grid CBF the filter therefore keeps `h >= delta` with
-//! `delta = 1/2 sum_i max |dB/dx_i| dx_i`, the maxima taken over the nodes within two cells of
-//! the zero level: a Lipschitz bound of `B` across half a cell, so the interpolated value stays
-//! `delta` away from where the true zero level can be. Analytic CBFs are exact and get no margin.
-//! On the ACC example (36 x 51 x 51) `delta = 6.5` for `h_{dry,ice}`; it costs 12.6% of the nodes
-//! of `C*_dry` and turns 277 switches outside `C_ice` in 1,000 Monte-Carlo runs into none
-//! (`tests/closed_loop.rs`). `FilterConfig { grid_margin: false }` reproduces the bare method.
+//! The filter enforces exactly the CBFs whose superlevel sets the report certifies (`safe`): the
+//! grids as stored, with no margin added here; the margins are in the value functions themselves
+//! (docs/method.md, "The certified safe set"). A grid CBF's gradient is the multilinear
+//! interpolation of central differences, except across a guard's boundary, where the refined CBF
+//! drops from its value before the guard to the next mode's value on it: there each side takes the
+//! one-sided difference of the cell that meets the guard (`GridBarrier::one_sided_across`).
 
 pub mod qp;
 
@@ -24,7 +21,7 @@ use crate::barrier::{Barrier, BarrierError, GridBarrier};
 use crate::grid::MAX_AXES;
 use crate::levelset::ControlAffine;
 use crate::spec::Automaton;
-use crate::synthesis::Synthesis;
+use crate::synthesis::{ModeGrids, Synthesis, TransitionGrids};
 use qp::{BoxQp, QpError, QpStatus};
 
 /// The largest number of controls a filter handles without allocating.
@@ -41,19 +38,6 @@ pub enum CbfChoice {
     Local,
     /// The automaton's global CBF.
     Global,
-}
-
-/// How the filter turns the method into closed-loop guarantees on a grid.
-#[derive(Debug, Clone, Copy)]
-pub struct FilterConfig {
-    /// Enforce `h >= delta` on grid CBFs (see the module comment).
-    pub grid_margin: bool,
-}
-
-impl Default for FilterConfig {
-    fn default() -> Self {
-        FilterConfig { grid_margin: true }
-    }
 }
 
 /// Why a query could not be answered.
@@ -92,13 +76,12 @@ impl From<BarrierError> for FilterError {
     }
 }
 
-/// A CBF the filter may enforce, with its name and margin.
+/// A CBF the filter may enforce, with its name.
 #[derive(Debug, Clone)]
 pub struct NamedBarrier {
     /// `refined:dry-ice`, `local:dry` or `global`.
     pub name: String,
     pub barrier: Barrier,
-    pub delta: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -122,9 +105,8 @@ pub struct ConstraintReport {
     pub h: f64,
     pub lf_h: f64,
     pub lg_h: [f64; MAX_CONTROLS],
-    /// `lf_h + lg_h u + alpha (h - delta)` at the returned u: >= 0 when satisfied.
+    /// `lf_h + lg_h u + alpha h` at the returned u: >= 0 when satisfied.
     pub slack: f64,
-    pub delta: f64,
 }
 
 /// The answer to a query.
@@ -169,49 +151,43 @@ pub struct SafetyFilter {
 }
 
 impl SafetyFilter {
-    /// Builds the filter: gradient grids and margins for every grid CBF.
-    pub fn new(automaton: Automaton, synthesis: &Synthesis, config: FilterConfig) -> SafetyFilter {
+    /// Builds the filter of a synthesis: a gradient grid for every grid CBF.
+    pub fn new(automaton: Automaton, synthesis: &Synthesis) -> SafetyFilter {
+        SafetyFilter::from_grids(automaton, &synthesis.modes, &synthesis.transitions)
+    }
+
+    /// Builds the filter from the grids of a synthesis (the checks of Theorem 2 build the same
+    /// filter before the report exists).
+    pub fn from_grids(automaton: Automaton, modes: &[ModeGrids], transitions: &[TransitionGrids]) -> SafetyFilter {
         let grid = automaton.grid.clone();
         let mut barriers = Vec::new();
-        let margin = |b: &GridBarrier| -> f64 {
-            if !config.grid_margin {
-                return 0.0;
-            }
-            let band = near_zero_level(b.grid(), b.values(), 2);
-            b.half_cell_lipschitz_margin(|node| band[node])
-        };
         let mut locals = Vec::with_capacity(automaton.modes.len());
         for (q, mode) in automaton.modes.iter().enumerate() {
             let barrier = if mode.refine_cbf {
-                Barrier::Grid(GridBarrier::new(&grid, synthesis.modes[q].local.clone()))
+                Barrier::Grid(GridBarrier::new(&grid, modes[q].local.clone()))
             } else {
                 Barrier::Analytic(mode.cbf.clone())
             };
-            let delta = match &barrier {
-                Barrier::Grid(g) => margin(g),
-                Barrier::Analytic(_) => 0.0,
-            };
             locals.push(barriers.len());
-            barriers.push(NamedBarrier { name: format!("local:{}", mode.name), barrier, delta });
+            barriers.push(NamedBarrier { name: format!("local:{}", mode.name), barrier });
         }
-        let mut modes: Vec<ModeFilter> =
+        let mut mode_filters: Vec<ModeFilter> =
             locals.iter().map(|&l| ModeFilter { local: l, switch_aware: Vec::new() }).collect();
         for (k, t) in automaton.transitions.iter().enumerate() {
-            let gb = GridBarrier::new(&grid, synthesis.transitions[k].refined.clone());
-            let delta = margin(&gb);
+            let mut gb = GridBarrier::new(&grid, transitions[k].refined.clone());
+            gb.one_sided_across(&t.guard.sample(&grid));
             let idx = barriers.len();
             barriers.push(NamedBarrier {
                 name: format!("refined:{}-{}", automaton.modes[t.from].name, automaton.modes[t.to].name),
                 barrier: Barrier::Grid(gb),
-                delta,
             });
-            modes[t.from].switch_aware.push(SwitchBarrier { to: t.to, barrier: idx });
+            mode_filters[t.from].switch_aware.push(SwitchBarrier { to: t.to, barrier: idx });
         }
         let global = automaton.global_cbf.as_ref().map(|e| {
-            barriers.push(NamedBarrier { name: "global".into(), barrier: Barrier::Analytic(e.clone()), delta: 0.0 });
+            barriers.push(NamedBarrier { name: "global".into(), barrier: Barrier::Analytic(e.clone()) });
             barriers.len() - 1
         });
-        SafetyFilter { automaton, barriers, modes, global }
+        SafetyFilter { automaton, barriers, modes: mode_filters, global }
     }
 
     pub fn automaton(&self) -> &Automaton {
@@ -347,7 +323,7 @@ impl SafetyFilter {
                 lg[j] = (0..n).map(|i| grad[i] * g[i * m + j]).sum();
                 a[r * m + j] = lg[j];
             }
-            b[r] = -(lf + mode.alpha * (h - nb.delta));
+            b[r] = -(lf + mode.alpha * h);
             let representable = |v: f64| v.is_finite() && v.abs() <= qp::MAX_MAGNITUDE;
             if !representable(b[r]) || !a[r * m..(r + 1) * m].iter().all(|&v| representable(v)) {
                 return Err(FilterError::Unrepresentable {
@@ -355,7 +331,7 @@ impl SafetyFilter {
                     detail: format!("h = {h}, lf_h = {lf}, lg_h = {:?}", &lg[..m]),
                 });
             }
-            out.constraints.push(ConstraintReport { barrier: bi, h, lf_h: lf, lg_h: lg, slack: 0.0, delta: nb.delta });
+            out.constraints.push(ConstraintReport { barrier: bi, h, lf_h: lf, lg_h: lg, slack: 0.0 });
         }
         out.u.resize(m, 0.0);
         let p = BoxQp { u_nom: query.u_nom, lo: &mode.u_min, hi: &mode.u_max, a: &a[..count * m], b: &b[..count] };
@@ -368,37 +344,4 @@ impl SafetyFilter {
         }
         Ok(())
     }
-}
-
-/// Nodes within `cells` lattice steps (Chebyshev) of a sign change of `values`.
-pub fn near_zero_level(grid: &crate::grid::Grid, values: &[f32], cells: usize) -> Vec<bool> {
-    let n = grid.ndim();
-    let shape = grid.shape();
-    let strides = grid.strides();
-    let mut mask = vec![false; values.len()];
-    let mut idx = [0usize; MAX_AXES];
-    for node in 0..values.len() {
-        grid.unravel(node, &mut idx[..n]);
-        let inside = values[node] >= 0.0;
-        for i in 0..n {
-            if idx[i] + 1 < shape[i] && (values[node + strides[i]] >= 0.0) != inside {
-                mask[node] = true;
-                mask[node + strides[i]] = true;
-            }
-        }
-    }
-    // Dilate axis by axis (separable Chebyshev dilation).
-    for i in 0..n {
-        let src = mask.clone();
-        for (node, _) in src.iter().enumerate().filter(|(_, &inside)| inside) {
-            grid.unravel(node, &mut idx[..n]);
-            let lo = idx[i].saturating_sub(cells);
-            let hi = (idx[i] + cells).min(shape[i] - 1);
-            let base = node - idx[i] * strides[i];
-            for k in lo..=hi {
-                mask[base + k * strides[i]] = true;
-            }
-        }
-    }
-    mask
 }

@@ -1,10 +1,16 @@
 //! The convergence rule of docs/method.md, checked once per second of backward time.
 //!
+//! A solve has converged when its zero level has stopped moving: no grid point changed sign over
+//! the last `STABLE_SECONDS` checked seconds, and the largest change of B among the points within
+//! two cells of the zero level over the last second is below `tolerance` times the value's scale
+//! (the largest `|target|` on the grid, so that the rule reads the same in metres or millimetres).
+//! Far-field drift, which an extrapolated edge keeps up forever, does not count: the sets a solve
+//! computes are its signs, and near the zero level is where they are decided.
+//!
 //! Owns: one snapshot of the values at the previous check and the comparison with it: how many
 //! grid points changed sign, and the largest change among points within two cells (Chebyshev
 //! distance) of the current zero level. The zero level is the set of points whose sign (`B >= 0`)
-//! differs from a face neighbour's (periodic axes wrap). Far-field drift, which an extrapolated
-//! edge keeps up forever, does not count. It must not know about schemes or dynamics.
+//! differs from a face neighbour's (periodic axes wrap). It must not know about schemes or dynamics.
 
 // Loops index several arrays at the same position on purpose.
 #![allow(clippy::needless_range_loop)]
@@ -17,6 +23,25 @@ use super::lines::Lines;
 const NEAR_CELLS: isize = 2;
 /// Points per parallel task.
 const CHUNK: usize = 8192;
+
+/// Checked seconds in a row without a sign change before a solve may stop.
+pub(crate) const STABLE_SECONDS: usize = 2;
+
+/// The value's scale: the largest `|target|` on the grid (1 when the target is zero everywhere).
+pub(crate) fn value_scale(target: &[f32]) -> f64 {
+    let m = target.par_iter().map(|v| v.abs()).reduce(|| 0.0, f32::max) as f64;
+    if m > 0.0 && m.is_finite() {
+        m
+    } else {
+        1.0
+    }
+}
+
+/// Whether a solve whose zero level has been stable for `stable` checked seconds, and whose last
+/// residual is `residual`, has converged under `threshold`.
+pub(crate) fn converged(stable: usize, residual: f64, threshold: f64) -> bool {
+    stable >= STABLE_SECONDS && residual <= threshold
+}
 
 /// The outcome of one check.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -84,7 +84,9 @@ pub struct SolverConfig {
     pub cfl: f64,
     /// Backward time to integrate, seconds, `> 0`.
     pub horizon: f64,
-    /// Convergence threshold on the largest change of B near its zero level over one second.
+    /// Convergence threshold, relative to the value's scale (the largest `|target|` on the grid):
+    /// the largest change of B near its zero level over one second must stay below
+    /// `tolerance * scale` (see `convergence`).
     pub tolerance: f64,
     /// Stop as soon as the convergence rule holds instead of integrating to the horizon.
     pub stop_on_convergence: bool,
@@ -124,8 +126,12 @@ pub struct SolveReport {
     pub dt: f64,
     /// Largest change of B within two cells of its zero level over the last checked second.
     pub residual: Option<f64>,
+    /// The threshold the residual was held to: `tolerance` times the value's scale.
+    pub threshold: f64,
     /// Grid points whose sign changed over the last checked second.
     pub sign_changes_last_second: Option<usize>,
+    /// Consecutive checked seconds without a sign change, at the end.
+    pub stable_seconds: usize,
     /// Wall time of the solve, setup included.
     pub seconds: f64,
 }
@@ -251,6 +257,8 @@ impl Run<'_> {
         // `TAIL` spare values.
         let mut values = padded(initial);
         let mut monitor = convergence::Monitor::new(initial);
+        let threshold = self.cfg.tolerance * convergence::value_scale(target);
+        let mut stable = 0usize;
         let mut time = 0.0f64;
         let mut steps = 0usize;
         let mut next_check = 1.0f64;
@@ -278,7 +286,8 @@ impl Run<'_> {
                 let check = monitor
                     .check(&self.lines, &values[..len])
                     .map_err(|point| SolveError::NonFiniteValue { point, which: "computed" })?;
-                converged = check.sign_changes == 0 && check.residual < self.cfg.tolerance;
+                stable = if check.sign_changes == 0 { stable + 1 } else { 0 };
+                converged = convergence::converged(stable, check.residual, threshold);
                 last = Some(check);
                 while next_check <= time + 1e-9 * self.dt {
                     next_check += 1.0;
@@ -299,7 +308,9 @@ impl Run<'_> {
             time_reached: time,
             dt: self.dt,
             residual: last.map(|c| c.residual),
+            threshold,
             sign_changes_last_second: last.map(|c| c.sign_changes),
+            stable_seconds: stable,
             seconds: self.started.elapsed().as_secs_f64(),
         };
         values.truncate(len);

@@ -8,9 +8,13 @@
 //! The parts: `grids` (names and containers), `report` (the report's shape), `theorem2` (the
 //! checks); this file runs the solves in order.
 
+mod certificate;
 mod grids;
 mod report;
+pub mod reserve;
+pub mod switching;
 mod theorem2;
+pub mod tighten;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
@@ -26,8 +30,8 @@ use crate::spec::{Automaton, Mode};
 
 pub use grids::{GridKey, GridKind, ModeGrids, Synthesis, TransitionGrids};
 pub use report::{
-    FeasibilityCheck, ModeReport, NonEmptyCheck, SetVolume, SolveSummary, SwitchCheck, SynthesisReport, TheoremChecks,
-    TransitionReport,
+    FeasibilityCheck, GuardCheck, ModeReport, NonEmptyCheck, SetVolume, SolveSummary, SwitchCheck, SynthesisReport,
+    TheoremChecks, TransitionReport,
 };
 
 /// Why a synthesis could not be completed.
@@ -86,8 +90,9 @@ pub fn synthesize(
                 match (mode.refine_cbf, refine_slots[q]) {
                     (true, Some(slot)) => {
                         let constraint = mode.constraint.as_ref().expect("validated: refine_cbf has a constraint");
-                        let target = grid.sample(|x| constraint.eval(x));
-                        check_finite(grid, &target, &mode.name, "constraint")?;
+                        let samples = grid.sample(|x| constraint.eval(x));
+                        check_finite(grid, &samples, &mode.name, "constraint")?;
+                        let target = tighten::tightened(grid, constraint, &samples);
                         let stage = format!("refine {}", mode.name);
                         let (local, report) =
                             run_solve(aut, mode, &initial, &target, &stage, slot, &tracker, on_progress, cancel)?;
@@ -120,14 +125,8 @@ pub fn synthesize(
                 let h_q = &modes[t.from].local;
                 let h_next = &modes[t.to].local;
                 let guard = &guards[k];
-                let mut l = vec![0f32; grid.len()];
-                let mut safe_switching = vec![0f32; grid.len()];
-                let mut unsafe_switching = vec![0f32; grid.len()];
-                for i in 0..grid.len() {
-                    l[i] = h_q[i].min((-guard[i]).max(h_next[i]));
-                    safe_switching[i] = guard[i].min(h_q[i]).min(h_next[i]);
-                    unsafe_switching[i] = guard[i].min(h_q[i]).min(-h_next[i]);
-                }
+                let sets = switching::switching_sets(h_q, h_next, guard);
+                let l = sets.target;
                 let initial = min_grids(h_q, &l);
                 let stage = format!("refine {}-{}", aut.modes[t.from].name, aut.modes[t.to].name);
                 let (refined, report) = run_solve(
@@ -141,7 +140,8 @@ pub fn synthesize(
                     on_progress,
                     cancel,
                 )?;
-                let back_unsafe: Vec<f32> = h_q.iter().zip(&refined).map(|(h, r)| h.min(-r)).collect();
+                let back_unsafe = switching::back_unsafe(h_q, &refined);
+                let (safe_switching, unsafe_switching) = (sets.safe_switching, sets.unsafe_switching);
                 Ok((TransitionGrids { refined, safe_switching, unsafe_switching, back_unsafe }, report))
             })
             .collect()
@@ -242,7 +242,8 @@ fn run_solve(
         });
         !cancel.load(Ordering::Relaxed)
     };
-    let result = levelset::solve(&aut.grid, mode, initial, target, &aut.solver, &mut callback);
+    let dynamics = reserve::Reserved::new(mode, reserve::RESERVE);
+    let result = levelset::solve(&aut.grid, &dynamics, initial, target, &aut.solver, &mut callback);
     tracker.update(slot, 1.0);
     match result {
         Ok(r) => Ok(r),

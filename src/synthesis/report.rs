@@ -26,27 +26,60 @@ impl SetVolume {
 /// How one level-set solve ended.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct SolveSummary {
+    /// `converged` or `horizon_reached`.
     pub stop: String,
+    /// Why, in a sentence.
+    pub reason: String,
     pub steps: usize,
     pub rk_stages: usize,
     pub time_reached: f64,
     pub dt: f64,
+    /// The largest change of B near its zero level over the last checked second.
     pub residual: Option<f64>,
+    /// What the residual was held to: the spec's `tolerance` times the value's scale.
+    pub threshold: f64,
+    /// Grid points whose sign changed over the last checked second.
+    pub sign_changes_last_second: Option<usize>,
     pub seconds: f64,
 }
 
 impl From<&SolveReport> for SolveSummary {
     fn from(r: &SolveReport) -> Self {
+        let residual = r.residual.map(|x| format!("{x:.3e}")).unwrap_or_else(|| "none".into());
+        let (stop, reason) = match r.stop {
+            StopReason::Converged => (
+                "converged",
+                format!(
+                    "no grid point changed sign over the last {} s and the zero level moved by {residual} \
+                     in the last second, below {:.3e}",
+                    r.stable_seconds, r.threshold
+                ),
+            ),
+            StopReason::HorizonReached => (
+                "horizon_reached",
+                match r.sign_changes_last_second {
+                    Some(c) if c > 0 => {
+                        format!("the horizon came first: {c} grid points still changed sign in its last second")
+                    }
+                    Some(_) if r.residual.is_some_and(|x| x > r.threshold) => format!(
+                        "the horizon came first: the zero level still moved by {residual} per second, above {:.3e}",
+                        r.threshold
+                    ),
+                    Some(_) => "the horizon came first, before the zero level had been stable long enough".into(),
+                    None => "the horizon is shorter than the first convergence check (1 s)".into(),
+                },
+            ),
+        };
         SolveSummary {
-            stop: match r.stop {
-                StopReason::Converged => "converged".into(),
-                StopReason::HorizonReached => "horizon_reached".into(),
-            },
+            stop: stop.into(),
+            reason,
             steps: r.steps,
             rk_stages: r.rk_stages,
             time_reached: r.time_reached,
             dt: r.dt,
             residual: r.residual,
+            threshold: r.threshold,
+            sign_changes_last_second: r.sign_changes_last_second,
             seconds: r.seconds,
         }
     }
@@ -92,15 +125,30 @@ pub struct SwitchCheck {
     pub safe_from_in_guard: usize,
 }
 
-/// Condition 3 for one mode: at every node of `C*_q` some admissible control meets every
-/// constraint of `K*_q`.
+/// Condition 3 for one mode: from every state of `C*_q` some admissible control meets every
+/// constraint the filter enforces there; asked of the filter at every node of `C*_q` and at the
+/// centre of every cell that meets it.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct FeasibilityCheck {
     pub mode: String,
     pub holds: bool,
+    /// Nodes of `C*_q` (outside the mode's guards) asked, and those whose QP was infeasible.
     pub checked: usize,
     pub infeasible: usize,
     pub infeasible_fraction: f64,
+    /// Cells whose centre or a corner lies in `C*_q`, and those with an infeasible point.
+    pub cells_checked: usize,
+    pub cells_failed: usize,
+}
+
+/// The guard invariant of one transition: no node of the unsafe switching set `U` lies in the
+/// refined set (`refined >= 0`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct GuardCheck {
+    pub from: String,
+    pub to: String,
+    pub holds: bool,
+    pub unsafe_nodes_inside: usize,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -109,6 +157,7 @@ pub struct TheoremChecks {
     pub nonempty_safe_sets: Vec<NonEmptyCheck>,
     pub switching: Vec<SwitchCheck>,
     pub control_feasibility: Vec<FeasibilityCheck>,
+    pub guard_invariant: Vec<GuardCheck>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

@@ -29,7 +29,7 @@ use std::sync::OnceLock;
 use serde_json::Value;
 
 use hycbf::expr::{Expr, Limits, Scope};
-use hycbf::filter::{FilterConfig, FilterOutput, SafetyFilter};
+use hycbf::filter::{FilterOutput, SafetyFilter};
 use hycbf::levelset::ControlAffine;
 use hycbf::spec::{Automaton, SpecErrorKind};
 use hycbf::wire::{self, BatchRequest, FilterRequest, FilterResponse, WireError};
@@ -323,7 +323,7 @@ fn build_filter(spec: &Value) -> SafetyFilter {
         Ok(s) => s,
         Err(e) => panic!("the fuzz automaton does not synthesise: {e}"),
     };
-    SafetyFilter::new(aut, &syn, FilterConfig::default())
+    SafetyFilter::new(aut, &syn)
 }
 
 /// The two filters, built once per process.
@@ -398,7 +398,7 @@ fn check_response(filter: &SafetyFilter, req: &FilterRequest, resp: &FilterRespo
     for c in &resp.constraints {
         assert!(!c.cbf.is_empty());
         assert_eq!(c.lg_h.len(), m);
-        let numbers = [c.h, c.lf_h, c.slack, c.delta].into_iter().chain(c.lg_h.iter().copied());
+        let numbers = [c.h, c.lf_h, c.slack].into_iter().chain(c.lg_h.iter().copied());
         for v in numbers {
             assert!(v.is_finite(), "a non-finite number in {c:?} for {req:?}");
         }
