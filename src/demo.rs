@@ -10,7 +10,7 @@ use std::path::Path;
 
 use crate::figures::{self, SimulationPlan, SlicePlan};
 use crate::filter::SafetyFilter;
-use crate::plot::{self, Curve, Layer, Slice};
+use crate::plot::{self, Curve, Layer, Series, SliceView, TimePanel};
 use crate::spec::Automaton;
 use crate::synthesis::Synthesis;
 use crate::synthesis::{GridKey, GridKind};
@@ -67,6 +67,7 @@ fn controller_name(c: ControllerDoc) -> &'static str {
         ControllerDoc::SwitchAware => "switch-aware",
         ControllerDoc::SwitchUnaware => "switch-unaware",
         ControllerDoc::Global => "global",
+        ControllerDoc::None => "unfiltered",
     }
 }
 
@@ -76,6 +77,7 @@ fn controller_colour(c: ControllerDoc) -> plotters::style::RGBColor {
         ControllerDoc::SwitchAware => plotters::style::RGBColor(0, 0, 0),
         ControllerDoc::SwitchUnaware => plot::SWITCH_COLOUR,
         ControllerDoc::Global => plotters::style::RGBColor(117, 62, 170),
+        ControllerDoc::None => plot::UNFILTERED_COLOUR,
     }
 }
 
@@ -154,70 +156,31 @@ pub fn table(rows: &[Row]) -> String {
     s
 }
 
-/// Writes the figures of one case into `dir`; returns the files written.
+/// Writes the figures of one case into `dir`; returns the files written. `unfiltered` is the
+/// scenario's nominal controller run without a filter, drawn in grey beside the filtered runs.
 pub fn figures(
     case: &str,
     aut: &Automaton,
     synthesis: &Synthesis,
     rows: &[Row],
+    unfiltered: Option<&SimulateResponse>,
     plane: (usize, usize),
     dir: &Path,
 ) -> Result<Vec<String>, String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
-    let units = |n: &str| aut.units.get(n).cloned();
     let mut written = Vec::new();
-    let first = rows.iter().find_map(|r| r.result.as_ref()).ok_or("no simulation to plot")?;
-    // The slice through the scenario's starting state (or, for ACC, just before the guard).
-    let x0 = &first.trajectory.x[0];
-    let mut at: Vec<Option<f64>> = x0.iter().map(|&v| Some(v)).collect();
-    at[plane.0] = None;
-    at[plane.1] = None;
-    if case == "acc" {
-        at[0] = Some(96.0);
-    }
-    let slice = Slice::new(&aut.grid, plane.0, plane.1, &at);
-    let mut layers = vec![
-        Layer { label: format!("{} local", aut.modes[0].name), values: &synthesis.modes[0].local },
-        Layer { label: format!("{} safe (C*)", aut.modes[0].name), values: &synthesis.modes[0].safe },
-    ];
-    if aut.modes.len() > 1 {
-        layers.push(Layer { label: format!("{} local", aut.modes[1].name), values: &synthesis.modes[1].local });
-    }
-    if let Some(t) = synthesis.transitions.first() {
-        layers.push(Layer { label: "unsafe switching".into(), values: &t.unsafe_switching });
-    }
-    let curves: Vec<Curve> = rows
-        .iter()
-        .filter_map(|r| {
-            r.result.as_ref().map(|res| Curve {
-                colour: Some(controller_colour(r.controller)),
-                ..Curve::line(
-                    controller_name(r.controller),
-                    res.trajectory.x.iter().map(|x| (x[plane.0], x[plane.1])).collect(),
-                    res.switches.iter().map(|s| (s.state[plane.0], s.state[plane.1])).collect(),
-                )
-            })
-        })
-        .collect();
-    let svg = plot::slice_svg(
-        &format!("{case}: trajectories over the safe sets"),
-        &aut.grid,
-        &aut.states,
-        &units,
-        &slice,
-        &layers,
-        &curves,
-        (900, 650),
-    )?;
     let mut write = |name: String, svg: String| -> Result<(), String> {
         let file = dir.join(name);
         std::fs::write(&file, svg).map_err(|e| format!("cannot write {}: {e}", file.display()))?;
         written.push(file.display().to_string());
         Ok(())
     };
-    write(format!("{case}-phase.svg"), svg)?;
+    let grid =
+        |k: &GridKey| figures::synthesis_grid(aut, synthesis, k).ok_or_else(|| format!("no grid {}", k.file_stem()));
+    let first = rows.iter().find_map(|r| r.result.as_ref()).ok_or("no simulation to plot")?;
 
-    // The sets on the same slice, through the figure the API's plot.svg draws.
+    // The sets that tell the story: the first mode's local and certified sets, the next mode's
+    // local set, and where switching into it is unsafe.
     let mut keys =
         vec![GridKey::mode(&aut.modes[0].name, GridKind::Local), GridKey::mode(&aut.modes[0].name, GridKind::Safe)];
     if aut.modes.len() > 1 {
@@ -226,48 +189,114 @@ pub fn figures(
     if let Some(t) = aut.transitions.first() {
         keys.push(GridKey::transition(&aut.modes[t.from].name, &aut.modes[t.to].name, GridKind::UnsafeSwitching));
     }
-    let values = keys
+    let values = keys.iter().map(grid).collect::<Result<Vec<_>, _>>()?;
+
+    // Every controller's run and the unfiltered one over those sets, cut where the first run
+    // (switch-aware) switches.
+    let none = vec![None; aut.states.len()];
+    let (choice, when) = figures::run_cut(aut, plane.0, plane.1, &none, first);
+    let labels = |k: &GridKey| match (k.kind, &k.to) {
+        (GridKind::Local, _) => format!("{} local", k.mode),
+        (GridKind::Safe, _) => format!("{} safe (C*)", k.mode),
+        (_, Some(to)) => format!("unsafe switching {} → {to}", k.mode),
+        _ => k.file_stem(),
+    };
+    let layers: Vec<Layer> = keys
         .iter()
-        .map(|k| figures::synthesis_grid(aut, synthesis, k).ok_or_else(|| format!("no grid {}", k.file_stem())))
-        .collect::<Result<Vec<_>, _>>()?;
-    let sets = SlicePlan { grids: keys, x: plane.0, y: plane.1, at: at.clone(), size: (900, 650) };
-    write(format!("{case}-sets.svg"), figures::slice_figure(aut, &sets, &values).map_err(|e| e.to_string())?)?;
+        .zip(&values)
+        .map(|(k, v)| Layer { label: labels(k), values: v, hatched: k.kind == GridKind::UnsafeSwitching })
+        .collect();
+    let regions = figures::regions(aut, &[0], &choice);
+    let mut curves: Vec<Curve> = unfiltered
+        .map(|u| Curve {
+            colour: Some(plot::UNFILTERED_COLOUR),
+            ..Curve::line(
+                "unfiltered nominal",
+                u.trajectory.x.iter().map(|x| (x[plane.0], x[plane.1])).collect(),
+                u.switches.iter().map(|s| (s.state[plane.0], s.state[plane.1])).collect(),
+            )
+        })
+        .into_iter()
+        .collect();
+    curves.extend(rows.iter().filter_map(|r| {
+        r.result.as_ref().map(|res| Curve {
+            colour: Some(controller_colour(r.controller)),
+            ..Curve::line(
+                controller_name(r.controller),
+                res.trajectory.x.iter().map(|x| (x[plane.0], x[plane.1])).collect(),
+                res.switches.iter().map(|s| (s.state[plane.0], s.state[plane.1])).collect(),
+            )
+        })
+    }));
+    let view = SliceView {
+        title: None,
+        grid: &aut.grid,
+        slice: &choice.slice,
+        x_label: figures::state_label(aut, plane.0),
+        y_label: figures::state_label(aut, plane.1),
+        regions: &regions,
+        layers: &layers,
+        curves: &curves,
+        fit: true,
+        same_scale: figures::same_unit(aut, plane.0, plane.1),
+    };
+    let at = if when.is_empty() { String::new() } else { format!("{when} of the switch-aware run: ") };
+    let subtitle = format!("sets sliced at {at}{}; crosses mark the switches", choice.describe(aut));
+    let title = format!("{case}: trajectories over the sets");
+    write(format!("{case}-phase.svg"), plot::slice_svg(&title, &subtitle, &view, (900, 680))?)?;
+
+    // The sets alone, through the figure the API's plot.svg draws (cut at the guard, or where
+    // the unsafe switching set is largest).
+    let sets = SlicePlan { grids: keys, x: plane.0, y: plane.1, at: none.clone(), size: (900, 650) };
+    let refs: Vec<&[f32]> = values.to_vec();
+    write(format!("{case}-sets.svg"), figures::slice_figure(aut, &sets, &refs).map_err(|e| e.to_string())?)?;
 
     // One simulation figure per controller, as `POST .../simulate?format=svg` draws it.
-    let sim_plan = SimulationPlan { x: plane.0, y: plane.1, size: figures::SIMULATION_SIZE };
+    let sim_plan = SimulationPlan { x: plane.0, y: plane.1, at: none, size: figures::SIMULATION_SIZE };
     for r in rows {
         let Some(res) = &r.result else { continue };
-        let safe: Vec<(usize, &[f32])> =
-            figures::visited_modes(aut, res).into_iter().map(|q| (q, synthesis.modes[q].safe.as_slice())).collect();
-        let svg = figures::simulation_figure(aut, &sim_plan, res, &safe).map_err(|e| e.to_string())?;
+        let keys = figures::simulation_grids(aut, res);
+        let values = keys.iter().map(grid).collect::<Result<Vec<_>, _>>()?;
+        let grids: Vec<(GridKey, &[f32])> = keys.into_iter().zip(values).collect();
+        let svg = figures::simulation_figure(aut, &sim_plan, res, unfiltered, &grids).map_err(|e| e.to_string())?;
         write(format!("{case}-{}.svg", controller_name(r.controller)), svg)?;
     }
 
-    // Constraint and CBF against time, switch times marked.
-    let constraint = aut.modes[0].constraint.as_ref();
-    if let Some(c) = constraint {
-        let series: Vec<(String, Vec<(f64, f64)>)> = rows
-            .iter()
-            .filter_map(|r| {
-                r.result.as_ref().map(|res| {
-                    (
-                        controller_name(r.controller).to_string(),
-                        res.trajectory.t.iter().zip(&res.trajectory.x).map(|(&t, x)| (t, c.eval(x))).collect(),
-                    )
-                })
+    // Constraint against time, the band where it is violated, switch times marked.
+    if let Some(c) = aut.modes[0].constraint.as_ref() {
+        let along = |res: &SimulateResponse| -> Vec<(f64, f64)> {
+            res.trajectory.t.iter().zip(&res.trajectory.x).map(|(&t, x)| (t, c.eval(x))).collect()
+        };
+        let mut series: Vec<Series> = unfiltered
+            .map(|u| Series {
+                label: "unfiltered nominal".into(),
+                points: along(u),
+                colour: plot::UNFILTERED_COLOUR,
+                dashed: false,
             })
+            .into_iter()
             .collect();
+        series.extend(rows.iter().filter_map(|r| {
+            r.result.as_ref().map(|res| Series {
+                label: controller_name(r.controller).to_string(),
+                points: along(res),
+                colour: controller_colour(r.controller),
+                dashed: false,
+            })
+        }));
         let marks: Vec<f64> =
             rows.iter().filter_map(|r| r.result.as_ref()).flat_map(|r| r.switches.iter().map(|s| s.t)).collect();
-        let svg = plot::time_series_svg(
-            &format!("{case}: safety constraint c(x) = {} (switches marked)", c.source()),
-            "c(x)",
-            &series,
-            &marks,
-            true,
-            (900, 420),
-        )?;
-        write(format!("{case}-constraint.svg"), svg)?;
+        let panel = TimePanel {
+            title: None,
+            y_label: "c(x)",
+            series: &series,
+            marks: &marks,
+            zero_line: true,
+            negative: Some("constraint violated (c < 0)"),
+        };
+        let title = format!("{case}: the safety constraint against time, switches marked");
+        let subtitle = format!("c(x) = {}", c.source());
+        write(format!("{case}-constraint.svg"), plot::time_series_svg(&title, &subtitle, &panel, (900, 440))?)?;
     }
     Ok(written)
 }
@@ -295,7 +324,9 @@ pub fn run_with(obtain: &mut dyn FnMut(&Automaton) -> Result<Synthesis, String>,
         );
         let filter = SafetyFilter::new(aut.clone(), &synthesis, crate::filter::FilterConfig::default());
         let case_rows = run_case(if case == "acc" { "acc" } else { "dubins" }, &filter, scenario)?;
-        files.extend(figures(case, &aut, &synthesis, &case_rows, plane, out)?);
+        let unfiltered =
+            wire::simulate(&filter, &scenario(ControllerDoc::None)).map_err(|e| format!("{case} unfiltered: {e}"))?;
+        files.extend(figures(case, &aut, &synthesis, &case_rows, Some(&unfiltered), plane, out)?);
         rows.extend(case_rows);
     }
     let _ = writeln!(text, "\n{}", table(&rows));

@@ -1,7 +1,8 @@
 //! Closed-loop hybrid simulation (docs/contract.md, "Simulate").
 //!
 //! Owns: integrating the active mode's dynamics under a filtered nominal controller (RK4 with the
-//! control held over each step), locating guard crossings inside a step by bisection so the switch
+//! control held over each step), or under the nominal controller alone (no filter: the baseline a
+//! filtered run is compared with), locating guard crossings inside a step by bisection so the switch
 //! happens where the state enters the guard, switching the filter's CBFs with the mode, and the
 //! metrics a user judges safety by. It must not know about HTTP or storage.
 
@@ -21,12 +22,17 @@ pub enum Controller {
     SwitchUnaware,
     /// The global CBF in every mode.
     Global,
+    /// No filter: the nominal control, clipped to the active mode's bounds (the actuator's
+    /// limits), is applied as it is. The switch-aware CBFs are evaluated along the run and
+    /// reported as `h`, but not enforced.
+    Unfiltered,
 }
 
 impl Controller {
+    /// The CBFs the filter evaluates for this controller (enforced by all but `Unfiltered`).
     fn choice(self) -> CbfChoice {
         match self {
-            Controller::SwitchAware => CbfChoice::SwitchAware,
+            Controller::SwitchAware | Controller::Unfiltered => CbfChoice::SwitchAware,
             Controller::SwitchUnaware => CbfChoice::Local,
             Controller::Global => CbfChoice::Global,
         }
@@ -183,7 +189,13 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
             }
             Err(e) => return Err(e.into()),
         }
-        if out.status == QpStatus::Infeasible {
+        if sim.controller == Controller::Unfiltered {
+            // The filter only evaluated the CBFs; the nominal control is applied, within the box.
+            let mode = &aut.modes[q];
+            for (j, u) in out.u.iter_mut().enumerate() {
+                *u = u_nom[j].clamp(mode.u_min[j], mode.u_max[j]);
+            }
+        } else if out.status == QpStatus::Infeasible {
             traj.metrics.infeasible_steps += 1;
         }
         let active = out.constraints.iter().min_by(|a, b| a.h.total_cmp(&b.h));

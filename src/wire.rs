@@ -267,6 +267,8 @@ pub enum ControllerDoc {
     SwitchAware,
     SwitchUnaware,
     Global,
+    /// No filter: the nominal control clipped to the mode's bounds (`Controller::Unfiltered`).
+    None,
 }
 
 /// `POST /v1/automata/{id}/simulate`.
@@ -354,6 +356,7 @@ pub fn compile_simulation(filter: &SafetyFilter, req: &SimulateRequest) -> Resul
             ControllerDoc::SwitchAware => Controller::SwitchAware,
             ControllerDoc::SwitchUnaware => Controller::SwitchUnaware,
             ControllerDoc::Global => Controller::Global,
+            ControllerDoc::None => Controller::Unfiltered,
         },
         nominal,
         dt: req.dt,

@@ -54,6 +54,56 @@ fn has_text(svg: &str, wanted: &str) -> bool {
     texts(svg).iter().any(|t| t.contains(wanted))
 }
 
+/// The text right after the legend label `label`: its note, when it has one.
+fn note_of(svg: &str, label: &str) -> Option<String> {
+    let all: Vec<String> = texts(svg).iter().map(|t| t.trim().to_string()).collect();
+    let k = all.iter().position(|t| t == label).unwrap_or_else(|| panic!("no legend entry `{label}` in {all:?}"));
+    all.get(k + 1).cloned()
+}
+
+/// The value of attribute `name` in each element `<tag ...>` of `svg`.
+fn attributes<'a>(svg: &'a str, tag: &str, name: &str) -> Vec<&'a str> {
+    let needle = format!(" {name}=\"");
+    svg.split(&format!("<{tag} "))
+        .skip(1)
+        .filter_map(|el| {
+            let el = &el[..el.find('>').unwrap_or(el.len())];
+            let start = el.find(&needle)? + needle.len();
+            Some(&el[start..start + el[start..].find('"')?])
+        })
+        .collect()
+}
+
+/// The colours of the figures' regions and sets (`hycbf::plot`), as the SVG writes them.
+const GUARD_TINT: &str = "#DDE7F3";
+const VIOLATED_FILL: &str = "#FAD2D2";
+const GUARD_EDGE: &str = "#464646";
+const HATCHED: &str = "#CC79A7";
+const UNFILTERED: &str = "#969696";
+
+/// Every filled polygon is opaque and in a colour the legend shows (here: a guard's region, the
+/// violated constraint): nothing blends into a colour the legend does not have.
+fn assert_fills_are_the_legends(svg: &str) {
+    for fill in attributes(svg, "polygon", "fill") {
+        assert!([GUARD_TINT, VIOLATED_FILL].contains(&fill), "a polygon filled {fill}, which no legend entry shows");
+    }
+    for opacity in attributes(svg, "polygon", "opacity").into_iter().chain(attributes(svg, "polyline", "opacity")) {
+        assert_eq!(opacity, "1", "a translucent element");
+    }
+}
+
+/// `NAME = NODE (the node nearest VALUE)` for a value on an axis from `lo` in steps of `step`, as
+/// the figures write it (without the note when the value is a node).
+fn snapped(name: &str, value: f64, lo: f64, step: f64) -> String {
+    let node = lo + ((value - lo) / step).round() * step;
+    let n = hycbf::plot::number;
+    if (node - value).abs() < 1e-9 {
+        format!("{name} = {}", n(node))
+    } else {
+        format!("{name} = {} (the node nearest {})", n(node), n(value))
+    }
+}
+
 fn error_of(body: &str) -> (String, Option<String>) {
     let v: Value = serde_json::from_str(body).unwrap_or_else(|_| panic!("not JSON: {body}"));
     (v["error"]["code"].as_str().unwrap_or("").to_string(), v["error"]["path"].as_str().map(String::from))
@@ -186,6 +236,8 @@ async fn simulate_as_svg_draws_the_run_over_the_safe_sets_and_json_is_unchanged(
     assert_well_formed(&svg);
     assert!(svg.contains("width=\"1000\"") && svg.contains("height=\"1200\""));
     let switch = format!("switch dry → ice at t = {} s", hycbf::plot::number(t_switch));
+    let d_switch = out["switches"][0]["state"][2].as_f64().unwrap();
+    let cut = format!("sets sliced at the switch dry → ice: {}", snapped("d", d_switch, 0.0, 5.0));
     for label in [
         "dry.safe",
         "ice.safe",
@@ -201,22 +253,40 @@ async fn simulate_as_svg_draws_the_run_over_the_safe_sets_and_json_is_unchanged(
         "local:ice",
         "p [m]",
         "v [m/s]",
-        "sets sliced at d = 85",
+        "dry-ice.unsafe_switching",
+        "unfiltered nominal run",
+        "unfiltered run (not enforced)",
+        "ice: guard dry → ice holds",
+        "constraint violated",
+        "unfiltered: constraint VIOLATED",
+        cut.as_str(),
     ] {
         assert!(has_text(&svg, label), "`{label}` missing from {:?}", texts(&svg));
     }
+    // The unfiltered run in grey, the guard dashed, the violated region and the guard's filled.
+    assert!(attributes(&svg, "polyline", "stroke").contains(&UNFILTERED), "the unfiltered run is drawn");
+    assert!(attributes(&svg, "polyline", "stroke").contains(&GUARD_EDGE), "the guard is drawn");
+    assert!(attributes(&svg, "polygon", "fill").contains(&VIOLATED_FILL), "the violated region is drawn");
+    assert_fills_are_the_legends(&svg);
 
-    // A start between nodes: the slice says where it cut. Another plane cuts at v = 22, a node.
-    let mut run = crossing();
-    run["state"] = json!([0.0, 22.0, 83.0]);
-    let (s, _, svg) = srv.post_text(&format!("{path}?format=svg"), &run).await;
+    // Asked for, the cut is where `at` says, snapped; a run that never switches is cut at its start.
+    let (s, _, svg) = srv.post_text(&format!("{path}?format=svg&at=d=83"), &crossing()).await;
     assert_eq!(s, 200, "{svg}");
-    assert!(has_text(&svg, "sets sliced at d = 85 (the node nearest the initial 83)"), "{:?}", texts(&svg));
-    let (s, _, svg) = srv.post_text(&format!("{path}?format=svg&x=p&y=d&width=800&height=900"), &run).await;
+    assert!(has_text(&svg, "sets sliced at d = 85 (the node nearest 83)"), "{:?}", texts(&svg));
+    let mut short = crossing();
+    short["state"] = json!([0.0, 22.0, 83.0]);
+    short["t_end"] = json!(1.0);
+    let (s, _, svg) = srv.post_text(&format!("{path}?format=svg"), &short).await;
+    assert_eq!(s, 200, "{svg}");
+    assert!(has_text(&svg, "sets sliced at the start: d = 85 (the node nearest 83)"), "{:?}", texts(&svg));
+    // Another plane cuts v where the run switches.
+    let v_switch = out["switches"][0]["state"][1].as_f64().unwrap();
+    let (s, _, svg) = srv.post_text(&format!("{path}?format=svg&x=p&y=d&width=800&height=900"), &crossing()).await;
     assert_eq!(s, 200, "{svg}");
     assert!(svg.contains("width=\"800\"") && svg.contains("height=\"900\""));
     assert!(has_text(&svg, "p–d plane") && has_text(&svg, "d [m]"), "{:?}", texts(&svg));
-    assert!(has_text(&svg, "sets sliced at v = 22") && !has_text(&svg, "nearest"), "{:?}", texts(&svg));
+    let cut = format!("sets sliced at the switch dry → ice: {}", snapped("v", v_switch, 10.0, 1.5));
+    assert!(has_text(&svg, &cut), "`{cut}` missing from {:?}", texts(&svg));
 
     // Bad query parameters: 422 naming them; a bad body keeps its JSON path.
     for (query, param) in [
@@ -226,6 +296,10 @@ async fn simulate_as_svg_draws_the_run_over_the_safe_sets_and_json_is_unchanged(
         ("format=svg&width=100", "width"),
         ("format=svg&height=5000", "height"),
         ("x=p", "x"),
+        ("at=d=50", "at"),
+        ("format=svg&at=d=abc", "at"),
+        ("format=svg&at=d=500", "at"),
+        ("format=svg&at=p=5", "at"),
         ("format=svg&grids=dry.safe", "grids"),
     ] {
         let (s, _, body) = srv.post_text(&format!("{path}?{query}"), &crossing()).await;
@@ -312,6 +386,21 @@ fn the_command_line_writes_the_same_figures() {
     let svg = std::fs::read_to_string(&fig).unwrap();
     assert_well_formed(&svg);
     assert!(has_text(&svg, "switch dry → ice") && has_text(&svg, "active CBF"), "{:?}", texts(&svg));
+    assert!(
+        has_text(&svg, "unfiltered nominal run") && has_text(&svg, "sets sliced at the switch"),
+        "{:?}",
+        texts(&svg)
+    );
+    let out = hycbf(
+        &db,
+        &["simulate", &id, req.to_str().unwrap(), "--format", "svg", "--at", "d=83", "-o", fig.to_str().unwrap()],
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let svg = std::fs::read_to_string(&fig).unwrap();
+    assert!(has_text(&svg, "sets sliced at d = 85 (the node nearest 83)"), "{:?}", texts(&svg));
+    let out = hycbf(&db, &["simulate", &id, req.to_str().unwrap(), "--format", "svg", "--at", "d=500"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("at --at"), "{}", text(&out.stderr));
     let out = hycbf(&db, &["simulate", &id, req.to_str().unwrap(), "--format", "png"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(text(&out.stderr).contains("at --format"), "{}", text(&out.stderr));
@@ -319,4 +408,129 @@ fn the_command_line_writes_the_same_figures() {
     assert!(out.status.success());
     let json: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(json["switches"][0]["from"], "dry", "without --format the answer is the JSON");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plot_svg_cuts_at_the_guard_and_draws_the_regions_and_the_empty_sets() {
+    let mut srv = Server::start(&TestSynth::default(), |_| {}).await;
+    let (id, _) = srv.synthesised(&small_acc("plots-guard")).await;
+    let grids = "grids=dry.local,dry.safe,ice.local,dry-ice.unsafe_switching";
+
+    // In the v-d plane p is free: the cut is the first node layer inside the guard p >= 100
+    // (the nodes of p are -20 + 9.3333 k: 92, then 101.3333), where the unsafe switching set lives.
+    let (s, _, svg) = srv.get_text(&format!("/v1/automata/{id}/plot.svg?{grids}&x=v&y=d")).await;
+    assert_eq!(s, 200, "{svg}");
+    assert_well_formed(&svg);
+    assert!(has_text(&svg, "v–d plane at p = 101.3333 (at the guard dry → ice)"), "{:?}", texts(&svg));
+    assert_ne!(note_of(&svg, "dry-ice.unsafe_switching").as_deref(), Some("empty in this slice"));
+    // The whole slice lies in the guard; the constraint d - Th*v < 0 is written out.
+    assert_eq!(note_of(&svg, "ice: guard dry → ice holds").as_deref(), Some("p - 100 ≥ 0"));
+    assert!(has_text(&svg, "all of this slice"), "{:?}", texts(&svg));
+    assert_eq!(note_of(&svg, "constraint violated").as_deref(), Some("d - Th*v < 0"));
+    let fills = attributes(&svg, "polygon", "fill");
+    assert!(fills.contains(&GUARD_TINT) && fills.contains(&VIOLATED_FILL), "{fills:?}");
+    assert!(attributes(&svg, "polyline", "stroke").contains(&HATCHED), "the unsafe switching set is hatched");
+    assert_fills_are_the_legends(&svg);
+    // The legend says what the lines and ticks are; nothing in it speaks of shading.
+    assert!(has_text(&svg, "sets (value ≥ 0)") && has_text(&svg, "line: boundary; ticks: inside"));
+    assert!(!has_text(&svg, "shaded"), "{:?}", texts(&svg));
+
+    // Before the guard the unsafe switching set, and the guard's region, are empty: the legend
+    // says so instead of listing them silently.
+    let (s, _, svg) = srv.get_text(&format!("/v1/automata/{id}/plot.svg?{grids}&x=v&y=d&at=p=60")).await;
+    assert_eq!(s, 200, "{svg}");
+    assert!(has_text(&svg, "p = 64 (the node nearest 60)"), "{:?}", texts(&svg));
+    assert_eq!(note_of(&svg, "dry-ice.unsafe_switching").as_deref(), Some("empty in this slice"));
+    assert_eq!(texts(&svg).iter().filter(|t| t.trim() == "empty in this slice").count(), 2, "the set and the region");
+    assert!(!attributes(&svg, "polygon", "fill").contains(&GUARD_TINT), "no guard region before the guard");
+    assert_fills_are_the_legends(&svg);
+
+    // In the default p-v plane the guard is a line: drawn dashed, with the region beyond it.
+    let (s, _, svg) = srv.get_text(&format!("/v1/automata/{id}/plot.svg")).await;
+    assert_eq!(s, 200, "{svg}");
+    assert!(attributes(&svg, "polyline", "stroke").contains(&GUARD_EDGE), "the guard p = 100 is drawn");
+    assert_eq!(note_of(&svg, "ice: guard dry → ice holds").as_deref(), Some("p - 100 ≥ 0"), "partly in the slice");
+    assert_fills_are_the_legends(&svg);
+
+    // Without a transition's grid, or with the guard along the plane, d stays in the middle.
+    let (_, _, svg) = srv.get_text(&format!("/v1/automata/{id}/plot.svg?grids=ice.safe&x=p&y=v")).await;
+    assert!(has_text(&svg, "d = 50 (middle of its range)"), "{:?}", texts(&svg));
+    // In the p-d plane v is free and the guard does not depend on it: the cut is where the unsafe
+    // switching set has the most nodes.
+    let (_, _, svg) = srv.get_text(&format!("/v1/automata/{id}/plot.svg?grids=dry-ice.unsafe_switching&x=p&y=d")).await;
+    assert!(has_text(&svg, "(where dry-ice.unsafe_switching is largest)"), "{:?}", texts(&svg));
+    srv.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_unfiltered_controller_applies_the_nominal_control_within_the_bounds() {
+    let mut srv = Server::start(&TestSynth::default(), |_| {}).await;
+    let (id, _) = srv.synthesised(&small_acc("plots-none")).await;
+    let path = format!("/v1/automata/{id}/simulate");
+    let mut run = crossing();
+    run["controller"] = json!("none");
+    let (s, _, body) = srv.post_text(&path, &run).await;
+    assert_eq!(s, 200, "{body}");
+    let out: Value = serde_json::from_str(&body).unwrap();
+    assert_eq!(out["controller"], "none");
+    let tr = &out["trajectory"];
+    // The bounds of u: +-cd*m*g on dry road, +-ci*m*g on ice.
+    let bound = |mode: &str| if mode == "dry" { 0.3 * 1650.0 * 9.81 } else { 0.1 * 1650.0 * 9.81 };
+    let n = tr["t"].as_array().unwrap().len();
+    assert!(n > 10);
+    let mut clipped = 0;
+    for k in 0..n {
+        let (u, u_nom) = (tr["u"][k][0].as_f64().unwrap(), tr["u_nom"][k][0].as_f64().unwrap());
+        let b = bound(tr["mode"][k].as_str().unwrap());
+        assert!((u - u_nom.clamp(-b, b)).abs() < 1e-9, "sample {k}: u = {u}, u_nom = {u_nom}, bound {b}");
+        clipped += (u_nom.abs() > b) as usize;
+    }
+    assert!(clipped > 0, "the nominal control exceeds the bounds somewhere, and is clipped there");
+    // The CBFs are evaluated, not enforced: the run leaves the certified set and violates the
+    // constraint, and no QP is counted as infeasible.
+    assert_eq!(tr["active_cbf"][0], "refined:dry-ice");
+    assert!(out["metrics"]["min_cbf"].as_f64().unwrap() < 0.0, "{}", out["metrics"]);
+    assert_eq!(out["metrics"]["violated"], true, "{}", out["metrics"]);
+    assert_eq!(out["metrics"]["infeasible_steps"], 0);
+    // Its figure is the run itself: no second, grey baseline.
+    let (s, _, svg) = srv.post_text(&format!("{path}?format=svg"), &run).await;
+    assert_eq!(s, 200, "{svg}");
+    assert_well_formed(&svg);
+    assert!(has_text(&svg, "trajectory (none)") && !has_text(&svg, "unfiltered nominal run"), "{:?}", texts(&svg));
+    let mut bad = crossing();
+    bad["controller"] = json!("nothing");
+    let (s, _, body) = srv.post_text(&path, &bad).await;
+    assert_eq!(s, 422, "{body}");
+    assert_eq!(error_of(&body).1.as_deref(), Some("/controller"), "{body}");
+    srv.shutdown().await;
+}
+
+/// The OpenAPI document lists exactly the figure parameters the routes accept, and every
+/// controller a simulation takes.
+#[test]
+fn the_openapi_document_lists_the_figure_parameters_and_the_controllers() {
+    let file = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/api/openapi.json")).unwrap();
+    let doc: Value = serde_json::from_str(&file).unwrap();
+    let params = |path: &str, method: &str| -> Vec<String> {
+        let mut names: Vec<String> = doc["paths"][path][method]["parameters"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|p| p["in"] == "query")
+            .map(|p| p["name"].as_str().unwrap().to_string())
+            .collect();
+        names.sort();
+        names
+    };
+    let sorted = |names: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = names.iter().map(|s| s.to_string()).collect();
+        v.sort();
+        v
+    };
+    assert_eq!(params("/v1/automata/{id}/plot.svg", "get"), sorted(hycbf::figures::PLOT_PARAMS));
+    assert_eq!(params("/v1/automata/{id}/simulate", "post"), sorted(hycbf::figures::SIMULATE_PARAMS));
+    let listed = doc["components"]["schemas"]["SimulateRequest"]["properties"]["controller"]["enum"].clone();
+    use hycbf::wire::ControllerDoc;
+    let all = [ControllerDoc::SwitchAware, ControllerDoc::SwitchUnaware, ControllerDoc::Global, ControllerDoc::None];
+    assert_eq!(listed, serde_json::to_value(all).unwrap());
 }

@@ -84,7 +84,8 @@ pub struct PlotArgs {
     /// The state along the vertical axis (name or index; default the second).
     #[arg(long)]
     pub y: Option<String>,
-    /// Values of the other states, STATE=VALUE,.. (snapped to grid nodes; default mid-range).
+    /// Values of the other states, STATE=VALUE,.. (snapped to grid nodes; default: at the guard,
+    /// else where a listed unsafe switching set is largest, else mid-range).
     #[arg(long)]
     pub at: Option<String>,
     /// Width in pixels (200 to 4000, default 800).
@@ -98,7 +99,7 @@ pub struct PlotArgs {
     pub output: Option<PathBuf>,
 }
 
-/// `hycbf simulate`: what `format`, `x`, `y`, `width`, `height` do on the endpoint.
+/// `hycbf simulate`: what `format`, `x`, `y`, `at`, `width`, `height` do on the endpoint.
 #[derive(Debug, Args)]
 pub struct SimulateFigureArgs {
     /// `json` (the endpoint's answer) or `svg` (the simulation figure).
@@ -110,6 +111,10 @@ pub struct SimulateFigureArgs {
     /// The figure's vertical state (default the second).
     #[arg(long)]
     pub y: Option<String>,
+    /// Where the figure cuts the other states, STATE=VALUE,.. (snapped to grid nodes; default
+    /// the state where the run first switches, or its start).
+    #[arg(long)]
+    pub at: Option<String>,
     /// The figure's width in pixels (200 to 4000, default 1000).
     #[arg(long)]
     pub width: Option<String>,

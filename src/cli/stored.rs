@@ -11,6 +11,7 @@ use super::{open_succeeded, print_json, read_file, write_output, CliError, PlotA
 use crate::app::{self, stored_automaton, stored_grids};
 use crate::figures::{self, FigureError, FigureQuery, Format};
 use crate::filter::SafetyFilter;
+use crate::synthesis::GridKey;
 use crate::wire;
 
 pub(super) async fn export(db: &Path, id: &str, dir: &Path) -> Result<(), CliError> {
@@ -61,6 +62,7 @@ pub(super) async fn simulate(db: &Path, id: &str, request: &Path, args: Simulate
         format: args.format,
         x: args.x,
         y: args.y,
+        at: args.at,
         width: args.width,
         height: args.height,
         ..FigureQuery::default()
@@ -82,14 +84,14 @@ pub(super) async fn simulate(db: &Path, id: &str, request: &Path, args: Simulate
         Format::Json => serde_json::to_string_pretty(&resp).map_err(|e| CliError::Failed(e.to_string()))? + "\n",
         Format::Svg => {
             let aut = filter.automaton();
-            let visited = figures::visited_modes(aut, &resp);
-            let keys = figures::safe_grids(aut, &visited);
+            let unfiltered = figures::unfiltered_baseline(&req).and_then(|r| wire::simulate(&filter, &r).ok());
+            let keys = figures::simulation_grids(aut, &resp);
             let store = open_succeeded(db, id).await?;
             let values = stored_grids(&store, id, &keys).await;
             store.close().await;
             let values = values?;
-            let safe: Vec<(usize, &[f32])> = visited.iter().copied().zip(values.iter().map(Vec::as_slice)).collect();
-            figures::simulation_figure(aut, &plan, &resp, &safe).map_err(figure_error)?
+            let grids: Vec<(GridKey, &[f32])> = keys.into_iter().zip(values.iter().map(Vec::as_slice)).collect();
+            figures::simulation_figure(aut, &plan, &resp, unfiltered.as_ref(), &grids).map_err(figure_error)?
         }
     };
     write_output(args.output.as_deref(), &out)

@@ -159,8 +159,8 @@ pub async fn plot_svg(
     Ok(svg_response(svg))
 }
 
-/// `POST /v1/automata/{id}/simulate?format=json|svg&x=&y=&width=&height=`: the JSON answer, or
-/// the simulation figure.
+/// `POST /v1/automata/{id}/simulate?format=json|svg&x=&y=&at=&width=&height=`: the JSON answer,
+/// or the simulation figure (the run beside its unfiltered baseline).
 pub async fn simulate(
     State(app): State<AppState>,
     Path(id): Path<String>,
@@ -176,16 +176,19 @@ pub async fn simulate(
     let plan = figures::resolve_simulation(filter.automaton(), &q).map_err(figure_error)?;
     let req: SimulateRequest = parse_body(&body.0)?;
     let sim_filter = filter.clone();
-    let resp = tokio::task::spawn_blocking(move || wire::simulate(&sim_filter, &req))
-        .await
-        .map_err(|e| ApiError::Internal(format!("a simulation panicked: {e}")))??;
-    let aut = filter.automaton();
-    let visited = figures::visited_modes(aut, &resp);
-    let keys = figures::safe_grids(aut, &visited);
+    let (resp, unfiltered) = tokio::task::spawn_blocking(move || {
+        let resp = wire::simulate(&sim_filter, &req)?;
+        // The baseline drawn beside the run; a figure without it is still the run's figure.
+        let unfiltered = figures::unfiltered_baseline(&req).and_then(|r| wire::simulate(&sim_filter, &r).ok());
+        Ok::<_, WireError>((resp, unfiltered))
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("a simulation panicked: {e}")))??;
+    let keys = figures::simulation_grids(filter.automaton(), &resp);
     let values = cached_grids(&app, &id, &keys).await?;
     let svg = tokio::task::spawn_blocking(move || {
-        let safe: Vec<(usize, &[f32])> = visited.iter().copied().zip(values.iter().map(|v| v.as_slice())).collect();
-        figures::simulation_figure(filter.automaton(), &plan, &resp, &safe)
+        let grids: Vec<(GridKey, &[f32])> = keys.into_iter().zip(values.iter().map(|v| v.as_slice())).collect();
+        figures::simulation_figure(filter.automaton(), &plan, &resp, unfiltered.as_ref(), &grids)
     })
     .await
     .map_err(|e| ApiError::Internal(format!("drawing a simulation panicked: {e}")))?
