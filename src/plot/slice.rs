@@ -201,7 +201,13 @@ fn sample_region(
         (0..REGION_SAMPLES).map(|i| r.start + (r.end - r.start) * i as f64 / (REGION_SAMPLES - 1) as f64).collect()
     };
     let (xs, ys) = (axis(&range.0), axis(&range.1));
-    let values = ys.iter().flat_map(|&y| xs.iter().map(move |&x| (region.value)(x, y) as f32)).collect();
+    // A function that is not finite somewhere (a constraint dividing by a state) stays drawable:
+    // NaN counts as outside, infinities as far inside or outside.
+    let sample = |x: f64, y: f64| match (region.value)(x, y) {
+        v if v.is_nan() => -1.0,
+        v => v.clamp(-1e30, 1e30) as f32,
+    };
+    let values = ys.iter().flat_map(|&y| xs.iter().map(move |&x| sample(x, y))).collect();
     (xs, ys, values)
 }
 
@@ -387,5 +393,36 @@ mod tests {
         // The region is filled in its colour; no fill is translucent.
         assert!(svg.contains("fill=\"#C8DCF0\""), "the region's fill is drawn");
         assert!(!svg.contains("fill-opacity=\"0.") && !svg.contains("opacity=\"0."), "nothing is blended");
+    }
+
+    /// A region's function may be undefined or infinite somewhere: those points are drawn as
+    /// outside (NaN) or far inside or outside, never as a coordinate the SVG cannot hold.
+    #[test]
+    fn a_region_that_is_not_finite_somewhere_still_draws() {
+        let g = grid();
+        let s = Slice::new(&g, 0, 1, &[]);
+        let regions = [Region {
+            label: "log".into(),
+            note: None,
+            value: Box::new(|x, _| (x - 5.0).ln()),
+            fill: RGBColor(200, 220, 240),
+            edge: crate::plot::GUARD_EDGE,
+            dashed: false,
+        }];
+        let view = SliceView {
+            title: None,
+            grid: &g,
+            slice: &s,
+            x_label: "a".into(),
+            y_label: "b".into(),
+            regions: &regions,
+            layers: &[],
+            curves: &[],
+            fit: false,
+            same_scale: true,
+        };
+        let svg = slice_svg("test", "", &view, (500, 400)).unwrap();
+        assert!(!svg.contains("NaN") && !svg.contains("inf"), "a coordinate is not finite");
+        assert!(svg.contains("fill=\"#C8DCF0\""), "the region where ln(x - 5) >= 0 is drawn");
     }
 }
