@@ -25,7 +25,9 @@ use crate::grid::{Grid, MAX_AXES};
 pub use hatch::hatch_strokes;
 pub use legend::{draw_legend, legend_height, legend_width, split_for_legend, LegendEntry, Marker, Swatch};
 pub use marching::{contour, contour_lines, interpolate, superlevel_polygons};
-pub use slice::{draw_slice, slice_legend, slice_svg, Curve, Layer, Region, SliceView, SET_HEADING, SET_NOTE};
+pub use slice::{
+    draw_slice, slice_legend, slice_svg, Curve, Layer, Region, SliceView, SET_HEADING, SET_NOTE, SET_NOTE_HATCHED,
+};
 pub use ticks::{boundary_ticks, TickStyle};
 pub use time::{draw_time_panel, time_legend, time_series_svg, Series, TimePanel};
 

@@ -432,7 +432,7 @@ async fn plot_svg_cuts_at_the_guard_and_draws_the_regions_and_the_empty_sets() {
     assert!(attributes(&svg, "polyline", "stroke").contains(&HATCHED), "the unsafe switching set is hatched");
     assert_fills_are_the_legends(&svg);
     // The legend says what the lines and ticks are; nothing in it speaks of shading.
-    assert!(has_text(&svg, "sets (value ≥ 0)") && has_text(&svg, "line: boundary; ticks: inside"));
+    assert!(has_text(&svg, "sets (value ≥ 0)") && has_text(&svg, "ticks or hatching: inside"));
     assert!(!has_text(&svg, "shaded"), "{:?}", texts(&svg));
 
     // Before the guard the unsafe switching set, and the guard's region, are empty: the legend

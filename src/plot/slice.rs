@@ -70,9 +70,10 @@ pub struct SliceView<'a> {
     pub same_scale: bool,
 }
 
-/// The heading of a legend's sets, and the note under it.
+/// The heading of a legend's sets, and the note under it (when a set is hatched, the second).
 pub const SET_HEADING: &str = "sets (value ≥ 0)";
 pub const SET_NOTE: &str = "line: boundary; ticks: inside";
+pub const SET_NOTE_HATCHED: &str = "line: boundary\nticks or hatching: inside";
 /// The note of a listed set or region with nothing in the slice, and of one that fills it.
 const EMPTY_NOTE: &str = "empty in this slice";
 const WHOLE_NOTE: &str = "all of this slice";
@@ -223,7 +224,8 @@ pub fn slice_legend(view: &SliceView) -> Vec<LegendEntry> {
         out.push(LegendEntry::new(r.label.clone(), swatch).with_note(note));
     }
     if !view.layers.is_empty() {
-        out.push(LegendEntry::new(SET_HEADING, Swatch::Heading).with_note(Some(SET_NOTE.into())));
+        let note = if view.layers.iter().any(|l| l.hatched) { SET_NOTE_HATCHED } else { SET_NOTE };
+        out.push(LegendEntry::new(SET_HEADING, Swatch::Heading).with_note(Some(note.into())));
     }
     let colours = layer_colours(view.layers);
     for (k, l) in view.layers.iter().enumerate() {
@@ -301,7 +303,7 @@ pub fn draw_slice(area: &Area, view: &SliceView) -> Result<(), String> {
         };
         let stroke = |[a, b]: [(f64, f64); 2]| PathElement::new(vec![to_data(a), to_data(b)], col.stroke_width(1));
         chart.draw_series(strokes.into_iter().map(stroke)).map_err(draw_err)?;
-        let width = (4 - k.min(2)) as u32;
+        let width = (2 + view.layers.len() - 1 - k).min(5) as u32;
         for line in lines {
             chart.draw_series(LineSeries::new(line, col.stroke_width(width))).map_err(draw_err)?;
         }
