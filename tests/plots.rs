@@ -534,3 +534,55 @@ fn the_openapi_document_lists_the_figure_parameters_and_the_controllers() {
     let all = [ControllerDoc::SwitchAware, ControllerDoc::SwitchUnaware, ControllerDoc::Global, ControllerDoc::None];
     assert_eq!(listed, serde_json::to_value(all).unwrap());
 }
+
+/// `hycbf demo`'s figures of one case, on the small ACC grid: each well formed, the unfiltered
+/// run beside the controllers, the phase figure cut where the switch-aware run switches (p = 100,
+/// the node 101.3333 of this grid), the sets figure at the guard, the violated band in the
+/// constraint figure, and no fill the legend does not show.
+#[test]
+fn the_demo_draws_every_run_beside_the_unfiltered_one_cut_at_the_switch() {
+    use hycbf::demo::{acc_scenario, figures, run_case};
+    use hycbf::wire::{self, ControllerDoc};
+    use hycbf::{synthesize, Automaton, FilterConfig, SafetyFilter};
+    let spec = serde_json::to_vec(&small_acc("plots-demo")).unwrap();
+    let aut = Automaton::from_json(&spec).unwrap();
+    let syn = synthesize(&aut, &|_| {}, &std::sync::atomic::AtomicBool::new(false)).unwrap();
+    let filter = SafetyFilter::new(aut.clone(), &syn, FilterConfig::default());
+    let rows = run_case("acc", &filter, acc_scenario).unwrap();
+    let unfiltered = wire::simulate(&filter, &acc_scenario(ControllerDoc::None)).unwrap();
+    assert!(unfiltered.metrics.violated, "the nominal controller alone crashes: {:?}", unfiltered.metrics);
+    let dir = tempfile::tempdir().unwrap();
+    let written = figures("acc", &aut, &syn, &rows, Some(&unfiltered), (1, 2), dir.path()).unwrap();
+    let names: Vec<String> =
+        written.iter().map(|f| std::path::Path::new(f).file_name().unwrap().to_string_lossy().into_owned()).collect();
+    for name in ["phase", "sets", "switch-aware", "switch-unaware", "global", "constraint"] {
+        assert!(names.contains(&format!("acc-{name}.svg")), "acc-{name}.svg missing from {names:?}");
+    }
+    let read = |name: &str| {
+        let svg = std::fs::read_to_string(dir.path().join(format!("acc-{name}.svg"))).unwrap();
+        assert_well_formed(&svg);
+        assert_fills_are_the_legends(&svg);
+        svg
+    };
+    let phase = read("phase");
+    for label in [
+        "unfiltered nominal",
+        "switch-aware",
+        "switch-unaware",
+        "unsafe switching dry → ice",
+        "ice: guard dry → ice holds",
+        "constraint violated",
+        "sets sliced at the switch dry → ice of the switch-aware run: p = 101.3333 (the node nearest 100)",
+    ] {
+        assert!(has_text(&phase, label), "`{label}` missing from {:?}", texts(&phase));
+    }
+    assert!(attributes(&phase, "polyline", "stroke").contains(&UNFILTERED), "the unfiltered run is drawn");
+    assert!(attributes(&phase, "polyline", "stroke").contains(&HATCHED), "the unsafe switching set is hatched");
+    let sets = read("sets");
+    assert!(has_text(&sets, "v–d plane at p = 101.3333 (at the guard dry → ice)"), "{:?}", texts(&sets));
+    let aware = read("switch-aware");
+    assert!(has_text(&aware, "unfiltered nominal run") && has_text(&aware, "unfiltered: constraint VIOLATED"));
+    let constraint = read("constraint");
+    assert!(has_text(&constraint, "constraint violated (c < 0)") && has_text(&constraint, "unfiltered nominal"));
+    assert!(attributes(&constraint, "rect", "fill").contains(&VIOLATED_FILL), "the violated band is filled");
+}
