@@ -543,11 +543,11 @@ fn the_openapi_document_lists_the_figure_parameters_and_the_controllers() {
 fn the_demo_draws_every_run_beside_the_unfiltered_one_cut_at_the_switch() {
     use hycbf::demo::{acc_scenario, figures, run_case};
     use hycbf::wire::{self, ControllerDoc};
-    use hycbf::{synthesize, Automaton, FilterConfig, SafetyFilter};
+    use hycbf::{synthesize, Automaton, SafetyFilter};
     let spec = serde_json::to_vec(&small_acc("plots-demo")).unwrap();
     let aut = Automaton::from_json(&spec).unwrap();
     let syn = synthesize(&aut, &|_| {}, &std::sync::atomic::AtomicBool::new(false)).unwrap();
-    let filter = SafetyFilter::new(aut.clone(), &syn, FilterConfig::default());
+    let filter = SafetyFilter::new(aut.clone(), &syn);
     let rows = run_case("acc", &filter, acc_scenario).unwrap();
     let unfiltered = wire::simulate(&filter, &acc_scenario(ControllerDoc::None)).unwrap();
     assert!(unfiltered.metrics.violated, "the nominal controller alone crashes: {:?}", unfiltered.metrics);
