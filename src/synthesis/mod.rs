@@ -12,11 +12,12 @@ mod certificate;
 mod grids;
 mod report;
 pub mod reserve;
+mod solve;
 pub mod switching;
 mod theorem2;
 pub mod tighten;
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::Mutex;
 use std::time::Instant;
 
@@ -24,9 +25,10 @@ use serde::Serialize;
 use thiserror::Error;
 
 use crate::grid::{Grid, MAX_AXES};
-use crate::levelset::{self, ControlAffine, SolveError, SolveReport};
+use crate::levelset::{ControlAffine, SolveError, SolveReport};
 use crate::sets::min_grids;
 use crate::spec::{Automaton, Mode};
+use solve::{run_solve, ProgressTracker};
 
 pub use grids::{GridKey, GridKind, ModeGrids, Synthesis, TransitionGrids};
 pub use report::{
@@ -202,54 +204,6 @@ pub fn synthesize(
     };
     on_progress(&SynthesisProgress { fraction: 1.0, stage: "done".into(), step: 0, residual: None });
     Ok(Synthesis { shape: grid.shape().to_vec(), modes, transitions, report })
-}
-
-struct ProgressTracker {
-    total: usize,
-    done: Mutex<Vec<f64>>,
-}
-
-impl ProgressTracker {
-    fn update(&self, slot: usize, fraction: f64) -> f64 {
-        let mut done = self.done.lock().unwrap_or_else(|e| e.into_inner());
-        done[slot] = fraction.clamp(0.0, 1.0);
-        done.iter().sum::<f64>() / self.total as f64
-    }
-}
-
-#[allow(clippy::too_many_arguments)]
-fn run_solve(
-    aut: &Automaton,
-    mode: &Mode,
-    initial: &[f32],
-    target: &[f32],
-    stage: &str,
-    slot: usize,
-    tracker: &ProgressTracker,
-    on_progress: &(dyn Fn(&SynthesisProgress) + Sync),
-    cancel: &AtomicBool,
-) -> Result<(Vec<f32>, SolveReport), SynthesisError> {
-    if cancel.load(Ordering::Relaxed) {
-        return Err(SynthesisError::Cancelled);
-    }
-    let mut callback = |p: &levelset::Progress| {
-        let overall = tracker.update(slot, p.fraction);
-        on_progress(&SynthesisProgress {
-            fraction: overall,
-            stage: stage.to_string(),
-            step: p.step,
-            residual: p.residual,
-        });
-        !cancel.load(Ordering::Relaxed)
-    };
-    let dynamics = reserve::Reserved::new(mode, reserve::RESERVE);
-    let result = levelset::solve(&aut.grid, &dynamics, initial, target, &aut.solver, &mut callback);
-    tracker.update(slot, 1.0);
-    match result {
-        Ok(r) => Ok(r),
-        Err(SolveError::Cancelled) => Err(SynthesisError::Cancelled),
-        Err(e) => Err(SynthesisError::Solver { stage: stage.to_string(), source: e }),
-    }
 }
 
 fn locate(grid: &Grid, node: usize) -> (Vec<usize>, Vec<f64>) {

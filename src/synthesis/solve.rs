@@ -1,0 +1,64 @@
+//! One level-set solve of a synthesis: every refinement (a mode's local CBF, a transition's refined
+//! CBF) goes through `run_solve`, the one place where a solve meets the solver, the control reserve,
+//! progress reporting and cancellation.
+//!
+//! Owns: that choke point and the progress shared by parallel solves. It must not decide which
+//! solves run or in what order: the synthesis does.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
+
+use crate::levelset::{self, SolveError, SolveReport};
+use crate::spec::{Automaton, Mode};
+
+use super::{reserve, SynthesisError, SynthesisProgress};
+
+pub(super) struct ProgressTracker {
+    pub(super) total: usize,
+    pub(super) done: Mutex<Vec<f64>>,
+}
+
+impl ProgressTracker {
+    pub(super) fn update(&self, slot: usize, fraction: f64) -> f64 {
+        let mut done = self.done.lock().unwrap_or_else(|e| e.into_inner());
+        done[slot] = fraction.clamp(0.0, 1.0);
+        done.iter().sum::<f64>() / self.total as f64
+    }
+}
+
+/// Runs one refinement: `initial` evolved backwards under `mode`'s dynamics (with the control
+/// reserve) against `target`, reporting progress into `slot` of `tracker`.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn run_solve(
+    aut: &Automaton,
+    mode: &Mode,
+    initial: &[f32],
+    target: &[f32],
+    stage: &str,
+    slot: usize,
+    tracker: &ProgressTracker,
+    on_progress: &(dyn Fn(&SynthesisProgress) + Sync),
+    cancel: &AtomicBool,
+) -> Result<(Vec<f32>, SolveReport), SynthesisError> {
+    if cancel.load(Ordering::Relaxed) {
+        return Err(SynthesisError::Cancelled);
+    }
+    let mut callback = |p: &levelset::Progress| {
+        let overall = tracker.update(slot, p.fraction);
+        on_progress(&SynthesisProgress {
+            fraction: overall,
+            stage: stage.to_string(),
+            step: p.step,
+            residual: p.residual,
+        });
+        !cancel.load(Ordering::Relaxed)
+    };
+    let dynamics = reserve::Reserved::new(mode, reserve::RESERVE);
+    let result = levelset::solve(&aut.grid, &dynamics, initial, target, &aut.solver, &mut callback);
+    tracker.update(slot, 1.0);
+    match result {
+        Ok(r) => Ok(r),
+        Err(SolveError::Cancelled) => Err(SynthesisError::Cancelled),
+        Err(e) => Err(SynthesisError::Solver { stage: stage.to_string(), source: e }),
+    }
+}
