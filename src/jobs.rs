@@ -232,7 +232,10 @@ impl JobPool {
         for w in 0..shared.config.workers {
             tasks.push(tokio::spawn(worker_loop(shared.clone(), w)));
         }
-        tasks.push(tokio::spawn(reaper_loop(shared.clone())));
+        // A pool without workers (a replica) runs no jobs and leaves reclaiming to those that do.
+        if shared.config.workers > 0 {
+            tasks.push(tokio::spawn(reaper_loop(shared.clone())));
+        }
         JobPool { shared, tasks: Mutex::new(tasks) }
     }
 

@@ -1,5 +1,6 @@
 //! The HTTP service against a real server (the in-process server of hycbf-testkit): bound to a random loopback
-//! port, on a temporary SQLite file, driven with reqwest. Small specs keep the syntheses fast in the
+//! port, on a temporary SQLite file and again on a fresh PostgreSQL database (`sqlite::NAME`,
+//! `postgres::NAME`), driven with reqwest. Small specs keep the syntheses fast in the
 //! test profile; jobs whose timing matters (gated, slow, panicking) use the injected synthesizer,
 //! chosen by spec name.
 
@@ -11,16 +12,16 @@ use hycbf::ValueGrid;
 use serde_json::{json, Value};
 use sha2::{Digest, Sha256};
 
+use hycbf_testkit::db::{execute, scalar, TestDb};
 use hycbf_testkit::fixtures::small_acc;
 use hycbf_testkit::server::{err_code, Server, TestSynth};
 
 /// An edit that breaks a spec.
 type Edit = Box<dyn Fn(&mut Value)>;
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn post_poll_download_filter_and_simulate() {
+async fn post_poll_download_filter_and_simulate(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |_| {}).await;
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
     let spec = small_acc("acc-small");
     let (s, sub) = srv.post("/v1/automata", &spec).await;
     assert_eq!(s, 202, "{sub}");
@@ -117,10 +118,9 @@ async fn post_poll_download_filter_and_simulate() {
     assert_eq!(job_after["finished_at"], job["finished_at"]);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn invalid_specs_are_422_with_path_and_kind() {
+async fn invalid_specs_are_422_with_path_and_kind(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |_| {}).await;
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
     let base = small_acc("broken");
     let cases: Vec<(Edit, &str, &str)> = vec![
         (Box::new(|v| v["modes"][0]["f"][1] = json!("-(0.1 + 5*w)/m")), "/modes/0/f/1", "unknown_name"),
@@ -150,10 +150,9 @@ async fn invalid_specs_are_422_with_path_and_kind() {
     assert_eq!(list["total"], 0);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn bodies_must_be_json_and_within_the_limits() {
+async fn bodies_must_be_json_and_within_the_limits(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |c| {
+    let srv = Server::start_in(&db, &synth, |c| {
         c.max_body_bytes = 64 << 10;
         c.max_batch = 5;
     })
@@ -183,10 +182,9 @@ async fn bodies_must_be_json_and_within_the_limits() {
     assert_eq!(s, 200);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn not_ready_before_success_and_unknown_ids_are_404() {
+async fn not_ready_before_success_and_unknown_ids_are_404(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |_| {}).await;
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
     let (s, sub) = srv.post("/v1/automata", &small_acc("gate-acc")).await;
     assert_eq!(s, 202);
     let id = sub["id"].as_str().unwrap().to_string();
@@ -242,10 +240,9 @@ async fn not_ready_before_success_and_unknown_ids_are_404() {
     assert_eq!(s, 200);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn filter_errors_are_422_with_paths_and_batches_keep_order() {
+async fn filter_errors_are_422_with_paths_and_batches_keep_order(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |_| {}).await;
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
     let mut spec = small_acc("no-global");
     spec.as_object_mut().unwrap().remove("global_cbf");
     let (id, _) = srv.synthesised(&spec).await;
@@ -298,10 +295,9 @@ async fn filter_errors_are_422_with_paths_and_batches_keep_order() {
     assert_eq!(big["results"][40 * 10 + 3], results[3]);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn cancelling_a_running_job_stops_it_within_a_second() {
+async fn cancelling_a_running_job_stops_it_within_a_second(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |_| {}).await;
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
     let (_, sub) = srv.post("/v1/automata", &small_acc("slow-acc")).await;
     let job_id = sub["job_id"].as_str().unwrap().to_string();
     srv.wait_job(&job_id, &["running"]).await;
@@ -336,10 +332,9 @@ async fn cancelling_a_running_job_stops_it_within_a_second() {
     assert_eq!(s, 200);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_queued_job_is_cancelled_at_once_and_never_runs() {
+async fn a_queued_job_is_cancelled_at_once_and_never_runs(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |_| {}).await;
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
     let (_, first) = srv.post("/v1/automata", &small_acc("gate-first")).await;
     srv.wait_job(first["job_id"].as_str().unwrap(), &["running"]).await;
     let (_, second) = srv.post("/v1/automata", &small_acc("second")).await;
@@ -359,10 +354,9 @@ async fn a_queued_job_is_cancelled_at_once_and_never_runs() {
     assert_eq!((s, err_code(&e)), (409, "already_finished"), "{e}");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_panic_or_an_error_fails_the_job_not_the_server() {
+async fn a_panic_or_an_error_fails_the_job_not_the_server(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |_| {}).await;
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
     let (_, sub) = srv.post("/v1/automata", &small_acc("panic-acc")).await;
     let job = srv.wait_job(sub["job_id"].as_str().unwrap(), &["failed", "succeeded"]).await;
     assert_eq!(job["status"], "failed");
@@ -392,28 +386,21 @@ async fn a_panic_or_an_error_fails_the_job_not_the_server() {
     srv.synthesised(&small_acc("after-the-panic")).await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_job_left_running_by_a_dead_process_runs_again_after_restart() {
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("hycbf.db");
+async fn a_job_left_running_by_a_dead_process_runs_again_after_restart(db: TestDb) {
     let spec = small_acc("orphan");
     let doc = hycbf::spec::SpecDoc::from_json(spec.to_string().as_bytes()).unwrap();
     // A process claims the job and dies without a word: its heartbeat goes stale.
     let (job_id, id) = {
-        let store = hycbf::store::Store::open(&db).await.unwrap();
+        let store = db.open().await;
         let job = store.submit(&doc).await.unwrap().job().clone();
         let claimed = store.claim_next().await.unwrap().unwrap();
         assert_eq!(claimed.id, job.id);
-        sqlx::query("UPDATE jobs SET heartbeat_at = heartbeat_at - 60000 WHERE id = ?")
-            .bind(&job.id)
-            .execute(store.pool())
-            .await
-            .unwrap();
+        execute(&store, "UPDATE jobs SET heartbeat_at = heartbeat_at - 60000 WHERE id = $1", &[(&job.id).into()]).await;
         store.close().await;
         (job.id, job.automaton_id)
     };
     let synth = TestSynth::default();
-    let mut srv = Server::start_on(&db, &synth, |_| {}).await;
+    let mut srv = Server::start_in(&db, &synth, |_| {}).await;
     let job = srv.wait_job(&job_id, &["succeeded", "failed"]).await;
     assert_eq!(job["status"], "succeeded", "{job}");
     assert_eq!(job["attempts"], 2);
@@ -422,12 +409,9 @@ async fn a_job_left_running_by_a_dead_process_runs_again_after_restart() {
     srv.shutdown().await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn shutdown_puts_the_running_job_back_and_a_restart_finishes_it() {
+async fn shutdown_puts_the_running_job_back_and_a_restart_finishes_it(db: TestDb) {
     let synth = TestSynth::default();
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("hycbf.db");
-    let mut srv = Server::start_on(&db, &synth, |_| {}).await;
+    let mut srv = Server::start_in(&db, &synth, |_| {}).await;
     let (_, sub) = srv.post("/v1/automata", &small_acc("gate-resume")).await;
     let job_id = sub["job_id"].as_str().unwrap().to_string();
     srv.wait_job(&job_id, &["running"]).await;
@@ -435,23 +419,22 @@ async fn shutdown_puts_the_running_job_back_and_a_restart_finishes_it() {
     srv.shutdown().await;
     assert!(t.elapsed() < Duration::from_secs(5), "shutdown took {:?}", t.elapsed());
     {
-        let store = hycbf::store::Store::open(&db).await.unwrap();
+        let store = db.open().await;
         let job = store.job(&job_id).await.unwrap().unwrap();
         assert_eq!(job.status, hycbf::store::JobStatus::Queued, "{job:?}");
         store.close().await;
     }
     synth.gate.store(true, Ordering::SeqCst);
-    let mut srv = Server::start_on(&db, &synth, |_| {}).await;
+    let mut srv = Server::start_in(&db, &synth, |_| {}).await;
     let job = srv.wait_job(&job_id, &["succeeded", "failed"]).await;
     assert_eq!(job["status"], "succeeded", "{job}");
     assert_eq!(job["attempts"], 2);
     srv.shutdown().await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn delete_removes_the_automaton_its_job_and_grids() {
+async fn delete_removes_the_automaton_its_job_and_grids(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |_| {}).await;
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
     let (id, job_id) = srv.synthesised(&small_acc("doomed")).await;
     let q = json!({"mode": "dry", "state": [50.0, 25.0, 60.0], "u_nom": [0.0]});
     assert_eq!(srv.post(&format!("/v1/automata/{id}/filter"), &q).await.0, 200);
@@ -461,8 +444,8 @@ async fn delete_removes_the_automaton_its_job_and_grids() {
     assert_eq!(srv.get(&format!("/v1/jobs/{job_id}")).await.0, 404);
     assert_eq!(srv.get(&format!("/v1/automata/{id}/grids")).await.0, 404);
     assert_eq!(srv.post(&format!("/v1/automata/{id}/filter"), &q).await.0, 404, "the cached filter is dropped");
-    let store = hycbf::store::Store::open(&srv.db).await.unwrap();
-    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM grids").fetch_one(store.pool()).await.unwrap();
+    let store = db.open().await;
+    let n = scalar(&store, "SELECT COUNT(*) FROM grids", &[]).await;
     assert_eq!(n, 0);
 
     // Deleting an automaton whose job runs cancels the job.
@@ -478,10 +461,9 @@ async fn delete_removes_the_automaton_its_job_and_grids() {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_listing_is_newest_first_and_paginated() {
+async fn the_listing_is_newest_first_and_paginated(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |_| {}).await;
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
     let mut ids = Vec::new();
     for name in ["gate-a", "gate-b", "gate-c"] {
         let (_, sub) = srv.post("/v1/automata", &small_acc(name)).await;
@@ -504,12 +486,11 @@ async fn the_listing_is_newest_first_and_paginated() {
     synth.gate.store(true, Ordering::SeqCst);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_corrupt_grid_is_a_500_that_says_so() {
+async fn a_corrupt_grid_is_a_500_that_says_so(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |_| {}).await;
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
     let (id, _) = srv.synthesised(&small_acc("corrupt")).await;
-    let store = hycbf::store::Store::open(&srv.db).await.unwrap();
+    let store = db.open().await;
     // Valid zlib data of the right length, but other values than the checksum describes.
     let wrong = vec![1.0f32; 16 * 21 * 21];
     let bounds = hycbf::store::GridBounds { lo: vec![0.0; 3], hi: vec![1.0; 3], periodic: vec![false; 3] };
@@ -519,12 +500,8 @@ async fn a_corrupt_grid_is_a_500_that_says_so() {
         bounds,
         &wrong,
     );
-    sqlx::query("UPDATE grids SET data = ? WHERE automaton_id = ? AND kind = 'refined'")
-        .bind(&other.data)
-        .bind(&id)
-        .execute(store.pool())
-        .await
-        .unwrap();
+    let sql = "UPDATE grids SET data = $1 WHERE automaton_id = $2 AND kind = 'refined'";
+    execute(&store, sql, &[(&other.data).into(), (&id).into()]).await;
     let (s, e) = srv.get(&format!("/v1/automata/{id}/transitions/dry/ice/grids/refined")).await;
     assert_eq!((s, err_code(&e)), (500, "corrupt_grid"), "{e}");
     let msg = e["error"]["message"].as_str().unwrap();
@@ -536,11 +513,10 @@ async fn a_corrupt_grid_is_a_500_that_says_so() {
     assert_eq!(srv.get(&format!("/v1/automata/{id}/modes/dry/grids/local")).await.0, 200);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_filter_cache_evicts_the_least_recently_used() {
+async fn the_filter_cache_evicts_the_least_recently_used(db: TestDb) {
     let synth = TestSynth::default();
     // A budget smaller than one filter: every load evicts whatever else is held.
-    let srv = Server::start(&synth, |c| c.filter_cache_bytes = 1).await;
+    let srv = Server::start_in(&db, &synth, |c| c.filter_cache_bytes = 1).await;
     let (a, _) = srv.synthesised(&small_acc("cache-a")).await;
     let (b, _) = srv.synthesised(&small_acc("cache-b")).await;
     let q = json!({"mode": "dry", "state": [50.0, 25.0, 60.0], "u_nom": [0.0]});
@@ -564,10 +540,9 @@ async fn the_filter_cache_evicts_the_least_recently_used() {
     assert_eq!(value("hycbf_filter_cache_entries"), 1.0);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn metrics_count_routes_statuses_latencies_and_jobs() {
+async fn metrics_count_routes_statuses_latencies_and_jobs(db: TestDb) {
     let synth = TestSynth::default();
-    let srv = Server::start(&synth, |_| {}).await;
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
     let (id, _) = srv.synthesised(&small_acc("metrics")).await;
     let (_, first) = srv.post("/v1/automata", &small_acc("gate-metrics")).await;
     let (_, _) = srv.post("/v1/automata", &small_acc("gate-metrics-2")).await;
@@ -644,3 +619,21 @@ async fn the_openapi_document_is_the_file_and_describes_every_route() {
         assert!(schemas.contains_key(name), "dangling $ref {name}");
     }
 }
+
+hycbf_testkit::store_tests!(
+    post_poll_download_filter_and_simulate,
+    invalid_specs_are_422_with_path_and_kind,
+    bodies_must_be_json_and_within_the_limits,
+    not_ready_before_success_and_unknown_ids_are_404,
+    filter_errors_are_422_with_paths_and_batches_keep_order,
+    cancelling_a_running_job_stops_it_within_a_second,
+    a_queued_job_is_cancelled_at_once_and_never_runs,
+    a_panic_or_an_error_fails_the_job_not_the_server,
+    a_job_left_running_by_a_dead_process_runs_again_after_restart,
+    shutdown_puts_the_running_job_back_and_a_restart_finishes_it,
+    delete_removes_the_automaton_its_job_and_grids,
+    the_listing_is_newest_first_and_paginated,
+    a_corrupt_grid_is_a_500_that_says_so,
+    the_filter_cache_evicts_the_least_recently_used,
+    metrics_count_routes_statuses_latencies_and_jobs,
+);

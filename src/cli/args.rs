@@ -10,14 +10,16 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand};
 
 use crate::jobs;
+use crate::store::StoreLocation;
 
 /// Switch-aware control barrier functions for hybrid systems.
 #[derive(Debug, Parser)]
 #[command(name = "hycbf", version, about, long_about = None)]
 pub struct Cli {
-    /// The SQLite database file (created if missing).
-    #[arg(long, global = true, env = "HYCBF_DB", default_value = "hycbf.db")]
-    pub db: PathBuf,
+    /// The store: a SQLite file (created if missing; also `sqlite://PATH`) or a PostgreSQL URL
+    /// (`postgres://USER:PASSWORD@HOST:PORT/DATABASE`), which any number of processes can share.
+    #[arg(long, global = true, env = "HYCBF_DB", default_value = "hycbf.db", hide_env_values = true)]
+    pub db: StoreLocation,
     /// Log filter in tracing's EnvFilter syntax (default: `info` for serve, `warn` otherwise).
     #[arg(long, global = true, env = "HYCBF_LOG")]
     pub log: Option<String>,
@@ -126,7 +128,9 @@ pub struct ServeArgs {
     /// Address to listen on (port 0 picks a free port; the chosen address is printed).
     #[arg(long, env = "HYCBF_ADDR", default_value = "127.0.0.1:8080")]
     pub addr: SocketAddr,
-    /// Jobs run at the same time (default: cores minus one, at least one).
+    /// Jobs run at the same time (default: cores minus one, at least one). 0 makes an answer-only
+    /// replica: it serves every route from the store but runs no jobs (POSTed specs wait for a
+    /// process with workers).
     #[arg(long, env = "HYCBF_WORKERS")]
     pub workers: Option<usize>,
     /// Threads the solver uses, shared by running jobs (default: all cores).

@@ -28,6 +28,7 @@ pub use validate::summary;
 use crate::app::{require_succeeded, AppError};
 use crate::jobs;
 use crate::spec::SpecError;
+use crate::store::StoreLocation;
 use crate::store::{Store, StoreError};
 use crate::wire::WireError;
 
@@ -191,13 +192,11 @@ fn write_output(path: Option<&Path>, text: &str) -> Result<(), CliError> {
 }
 
 /// Opens the store and checks that `id` has a succeeded synthesis.
-async fn open_succeeded(db: &Path, id: &str) -> Result<Store, CliError> {
+async fn open_succeeded(db: &StoreLocation, id: &str) -> Result<Store, CliError> {
     let store = Store::open(db).await?;
     match require_succeeded(&store, id).await {
         Ok(()) => Ok(store),
-        Err(AppError::UnknownAutomaton { .. }) => {
-            Err(CliError::Failed(format!("there is no automaton {id} in {}", db.display())))
-        }
+        Err(AppError::UnknownAutomaton { .. }) => Err(CliError::Failed(format!("there is no automaton {id} in {db}"))),
         Err(e) => Err(e.into()),
     }
 }

@@ -5,18 +5,18 @@
 //! `service` does.
 
 use std::io::Write as _;
-use std::path::Path;
 use std::time::Duration;
 
 use super::{CliError, ServeArgs};
 use crate::jobs::JobConfig;
 use crate::service::{self, ServiceConfig};
+use crate::store::StoreLocation;
 
-pub(super) async fn serve(db: &Path, args: ServeArgs) -> Result<(), CliError> {
-    let mut config = ServiceConfig::new(db.to_path_buf());
+pub(super) async fn serve(db: &StoreLocation, args: ServeArgs) -> Result<(), CliError> {
+    let mut config = ServiceConfig::new(db);
     let mut jobs = JobConfig::default();
     if let Some(w) = args.workers {
-        jobs.workers = w.max(1);
+        jobs.workers = w;
     }
     if let Some(t) = args.solver_threads {
         jobs.solver_threads = t.max(1);

@@ -11,9 +11,10 @@ use super::{open_succeeded, print_json, read_file, write_output, CliError, PlotA
 use crate::app::{self, stored_automaton, stored_grids};
 use crate::figures::{self, FigureError, FigureQuery, Format};
 use crate::filter::SafetyFilter;
+use crate::store::StoreLocation;
 use crate::wire;
 
-pub(super) async fn export(db: &Path, id: &str, dir: &Path) -> Result<(), CliError> {
+pub(super) async fn export(db: &StoreLocation, id: &str, dir: &Path) -> Result<(), CliError> {
     let store = open_succeeded(db, id).await?;
     let grids = store.grids(id).await?;
     let report = store.report(id).await?.ok_or_else(|| CliError::Failed(format!("automaton {id} has no report")))?;
@@ -35,14 +36,14 @@ pub(super) async fn export(db: &Path, id: &str, dir: &Path) -> Result<(), CliErr
 }
 
 /// The safety filter of automaton `id`, whose synthesis must have succeeded.
-async fn load_filter(db: &Path, id: &str) -> Result<SafetyFilter, CliError> {
+async fn load_filter(db: &StoreLocation, id: &str) -> Result<SafetyFilter, CliError> {
     let store = open_succeeded(db, id).await?;
     let filter = app::load_filter(&store, id).await;
     store.close().await;
     Ok(filter?)
 }
 
-pub(super) async fn filter(db: &Path, id: &str, request: &Path) -> Result<(), CliError> {
+pub(super) async fn filter(db: &StoreLocation, id: &str, request: &Path) -> Result<(), CliError> {
     let text = read_file(request)?;
     let value: serde_json::Value = wire::parse_json(&text)?;
     let filter = load_filter(db, id).await?;
@@ -56,7 +57,12 @@ pub(super) async fn filter(db: &Path, id: &str, request: &Path) -> Result<(), Cl
     }
 }
 
-pub(super) async fn simulate(db: &Path, id: &str, request: &Path, args: SimulateFigureArgs) -> Result<(), CliError> {
+pub(super) async fn simulate(
+    db: &StoreLocation,
+    id: &str,
+    request: &Path,
+    args: SimulateFigureArgs,
+) -> Result<(), CliError> {
     let q = FigureQuery {
         format: args.format,
         x: args.x,
@@ -104,7 +110,7 @@ fn figure_error(e: FigureError) -> CliError {
 }
 
 /// `hycbf plot`: the figure `GET /v1/automata/{id}/plot.svg` answers.
-pub(super) async fn plot(db: &Path, args: PlotArgs) -> Result<(), CliError> {
+pub(super) async fn plot(db: &StoreLocation, args: PlotArgs) -> Result<(), CliError> {
     let id = args.id.as_str();
     let store = open_succeeded(db, id).await?;
     let result = async {

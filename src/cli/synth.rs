@@ -13,6 +13,7 @@ use super::{open_succeeded, print_json, write_stdout, CliError};
 use crate::app::automaton_view;
 use crate::jobs::{self, CancelReason, CancelToken, JobOutcome};
 use crate::spec::Automaton;
+use crate::store::StoreLocation;
 use crate::store::{JobStatus, Store, Submission};
 
 async fn print_automaton(store: &Store, id: &str) -> Result<(), CliError> {
@@ -32,14 +33,14 @@ fn progress_bar() -> indicatif::ProgressBar {
     bar
 }
 
-pub(super) async fn synth(db: &Path, spec: &Path) -> Result<(), CliError> {
+pub(super) async fn synth(db: &StoreLocation, spec: &Path) -> Result<(), CliError> {
     let aut = load_spec(spec)?;
     synth_automaton(db, &aut, true).await.map(|_| ())
 }
 
 /// Runs (or finds) the synthesis of `aut` in the store, as a POST and its job would; prints the
 /// automaton's JSON when `print` is set. Returns the automaton id.
-async fn synth_automaton(db: &Path, aut: &Automaton, print: bool) -> Result<String, CliError> {
+async fn synth_automaton(db: &StoreLocation, aut: &Automaton, print: bool) -> Result<String, CliError> {
     let store = Store::open(db).await?;
     let submission = store.submit(&aut.doc).await?;
     let id = submission.job().automaton_id.clone();
@@ -119,11 +120,11 @@ async fn synth_automaton(db: &Path, aut: &Automaton, print: bool) -> Result<Stri
 }
 
 /// `hycbf demo`: both case studies synthesised into (or found in) the store, then simulated.
-pub(super) async fn demo(db: &Path, out: &Path) -> Result<(), CliError> {
+pub(super) async fn demo(db: &StoreLocation, out: &Path) -> Result<(), CliError> {
     let mut stored = Vec::new();
     for spec in [crate::demo::ACC_SPEC, crate::demo::DUBINS_SPEC] {
         let aut = Automaton::from_json(spec.as_bytes()).map_err(|e| CliError::Failed(e.to_string()))?;
-        eprintln!("synthesising {} ({} grid points) into {}", aut.name, aut.grid.len(), db.display());
+        eprintln!("synthesising {} ({} grid points) into {}", aut.name, aut.grid.len(), db);
         let id = synth_automaton(db, &aut, false).await?;
         let store = open_succeeded(db, &id).await?;
         let (_, grids, report) = store

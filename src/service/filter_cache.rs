@@ -4,7 +4,9 @@
 //! grids decoded and verified, gradients built, off the async runtime), kept under a memory budget with
 //! least-recently-used eviction (sizes from `SafetyFilter::bytes`). A hit is a read lock, a hash
 //! lookup and an atomic store: the hot path never awaits and never touches the database. A filter
-//! larger than the whole budget is still served, and kept until another entry needs the room.
+//! larger than the whole budget is still served, and kept until another entry needs the room. A
+//! filter whose automaton was removed (deleted here or, through the change log, in another
+//! process) while it was being loaded is served to the requests that waited for it but not kept.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -36,8 +38,21 @@ pub struct FilterCache {
     entries: RwLock<HashMap<String, Entry>>,
     clock: AtomicU64,
     loading: Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>,
+    /// Removals so far, and the count at which each automaton was last removed (or, for all of
+    /// them, the count when that record was last cleared).
+    removals: AtomicU64,
+    removed: Mutex<Removed>,
     pub counters: CacheCounters,
 }
+
+#[derive(Default)]
+struct Removed {
+    by_id: HashMap<String, u64>,
+    cleared_at: u64,
+}
+
+/// How many removals are remembered before the record is cleared.
+const REMEMBERED_REMOVALS: usize = 4096;
 
 impl FilterCache {
     pub fn new(budget_bytes: usize) -> FilterCache {
@@ -46,6 +61,8 @@ impl FilterCache {
             entries: RwLock::new(HashMap::new()),
             clock: AtomicU64::new(0),
             loading: Mutex::new(HashMap::new()),
+            removals: AtomicU64::new(0),
+            removed: Mutex::new(Removed::default()),
             counters: CacheCounters::default(),
         }
     }
@@ -69,9 +86,25 @@ impl FilterCache {
         })
     }
 
-    /// Forgets an automaton's filter (after a delete).
+    /// Forgets an automaton's filter (after a delete), and keeps a load of it in progress from
+    /// being kept.
     pub fn remove(&self, id: &str) {
+        let n = self.removals.fetch_add(1, Ordering::SeqCst) + 1;
+        {
+            let mut removed = self.removed.lock().unwrap_or_else(|e| e.into_inner());
+            if removed.by_id.len() >= REMEMBERED_REMOVALS {
+                removed.by_id.clear();
+                removed.cleared_at = n;
+            }
+            removed.by_id.insert(id.to_string(), n);
+        }
         self.entries.write().unwrap_or_else(|e| e.into_inner()).remove(id);
+    }
+
+    /// Whether `id` may have been removed since the removal count was `since`.
+    fn removed_since(&self, id: &str, since: u64) -> bool {
+        let removed = self.removed.lock().unwrap_or_else(|e| e.into_inner());
+        removed.cleared_at > since || removed.by_id.get(id).is_some_and(|&n| n > since)
     }
 
     /// The filter of automaton `id`: from memory, or loaded from the store. 404 for an unknown
@@ -90,11 +123,14 @@ impl FilterCache {
         if let Some(f) = self.lookup(id) {
             return Ok(f);
         }
+        let since = self.removals.load(Ordering::SeqCst);
         let result = load_filter(store, id).await.map_err(ApiError::from);
         self.loading.lock().unwrap_or_else(|e| e.into_inner()).remove(id);
         let filter = Arc::new(result?);
         self.counters.loads.fetch_add(1, Ordering::Relaxed);
-        self.insert(id, filter.clone());
+        if !self.removed_since(id, since) {
+            self.insert(id, filter.clone());
+        }
         Ok(filter)
     }
 

@@ -2,11 +2,13 @@
 //!
 //! Owns: the application state handed to every handler (store, job pool, filter cache, metrics,
 //! limits), the router and its middleware (body limit, request metrics, tracing spans), the
-//! server's life cycle (`run`: open the store, reclaim abandoned jobs, start workers, serve,
-//! and on shutdown stop claiming, put running jobs back in the queue, drain connections).
+//! server's life cycle (`run`: open the store, reclaim abandoned jobs, start workers, follow the
+//! store's change log, serve, and on shutdown stop claiming, put running jobs back in the queue,
+//! drain connections). A process with no workers is a replica: it answers, and runs no jobs.
 //! It must not compute: numerical work belongs to the core, run through `jobs` and `wire`.
 
 pub mod auth;
+pub mod changes;
 pub mod dashboard;
 pub mod errors;
 pub mod extract;
@@ -20,7 +22,6 @@ pub mod routes;
 use std::future::Future;
 use std::net::SocketAddr;
 use std::ops::Deref;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -35,7 +36,7 @@ use tokio::net::TcpListener;
 
 use crate::jobs::{JobConfig, JobPool};
 use crate::spec::SpecLimits;
-use crate::store::{Store, StoreError, StoreOptions};
+use crate::store::{Store, StoreError, StoreLocation, StoreOptions};
 
 use filter_cache::FilterCache;
 use metrics::Metrics;
@@ -68,8 +69,8 @@ pub const ROUTES: &[(&str, &str)] = &[
 /// Everything the server is configured with.
 #[derive(Debug, Clone)]
 pub struct ServiceConfig {
-    /// The SQLite file.
-    pub db: PathBuf,
+    /// The store: a SQLite file or a PostgreSQL URL.
+    pub db: StoreLocation,
     pub jobs: JobConfig,
     /// Memory budget of the in-memory filters.
     pub filter_cache_bytes: usize,
@@ -91,9 +92,9 @@ pub struct ServiceConfig {
 }
 
 impl ServiceConfig {
-    pub fn new(db: PathBuf) -> ServiceConfig {
+    pub fn new(db: impl Into<StoreLocation>) -> ServiceConfig {
         ServiceConfig {
-            db,
+            db: db.into(),
             jobs: JobConfig::default(),
             filter_cache_bytes: 512 << 20,
             max_body_bytes: 2 << 20,
@@ -128,8 +129,8 @@ pub struct AppInner {
     pub config: ServiceConfig,
     stopping: AtomicBool,
     pub started: Instant,
-    /// Held from the queue-limit check to the store's write of a submission.
-    pub admission: tokio::sync::Mutex<()>,
+    /// What this process has taken from the store's change log.
+    pub changes: changes::ChangeStats,
 }
 
 #[derive(Clone)]
@@ -145,6 +146,15 @@ impl Deref for AppState {
 impl AppState {
     pub fn is_stopping(&self) -> bool {
         self.stopping.load(Ordering::Relaxed)
+    }
+
+    /// `worker` for a process that runs jobs, `replica` for one that only answers.
+    pub fn role(&self) -> &'static str {
+        if self.config.jobs.workers == 0 {
+            "replica"
+        } else {
+            "worker"
+        }
     }
 }
 
@@ -203,6 +213,22 @@ async fn track(State(app): State<AppState>, mut req: Request, next: Next) -> Res
 pub async fn render_metrics(app: &AppState) -> Result<String, StoreError> {
     use metrics::family;
     let mut out = String::with_capacity(16 << 10);
+    family(
+        &mut out,
+        "hycbf_process_info",
+        "gauge",
+        "This process: its role (worker runs jobs, replica only answers), its store and version.",
+        &[(
+            format!(
+                "role=\"{}\",store=\"{}\",version=\"{}\",pid=\"{}\"",
+                app.role(),
+                app.store.kind().as_str(),
+                env!("CARGO_PKG_VERSION"),
+                std::process::id()
+            ),
+            1.0,
+        )],
+    );
     app.metrics.render_requests(&mut out);
     let counts = app.store.job_counts().await?;
     let by_status: Vec<(String, f64)> =
@@ -296,6 +322,7 @@ pub async fn render_metrics(app: &AppState) -> Result<String, StoreError> {
         "Filters dropped to stay within the budget.",
         &[(String::new(), ld(&fc.evictions))],
     );
+    app.changes.render(&mut out);
     family(
         &mut out,
         "hycbf_uptime_seconds",
@@ -334,10 +361,12 @@ pub async fn run(
 ) -> Result<(), ServiceError> {
     let store = Store::open_with(&config.db, config.store.clone()).await?;
     // Jobs left running by a process that died: queued again at once if their heartbeat is stale
-    // (the reaper catches the rest once it is).
+    // (the reaper catches the rest once it is). A replica runs no jobs and leaves that to workers.
     let stale_ms = config.jobs.stale_after.as_millis() as i64;
-    for r in store.reclaim_stale(stale_ms, config.jobs.max_attempts, &[]).await? {
-        tracing::info!(job_id = %r.job_id, requeued = r.requeued, "reclaimed a job left running by a stopped process");
+    if config.jobs.workers > 0 {
+        for r in store.reclaim_stale(stale_ms, config.jobs.max_attempts, &[]).await? {
+            tracing::info!(job_id = %r.job_id, requeued = r.requeued, "reclaimed a job left running by a stopped process");
+        }
     }
     let jobs = JobPool::start(store.clone(), config.jobs.clone());
     let app = AppState(Arc::new(AppInner {
@@ -349,7 +378,7 @@ pub async fn run(
         config: config.clone(),
         stopping: AtomicBool::new(false),
         started: Instant::now(),
-        admission: tokio::sync::Mutex::new(()),
+        changes: changes::ChangeStats::default(),
     }));
     let addr: Option<SocketAddr> = listener.local_addr().ok();
     // Logged before `hycbf serving`, so a reader of the log has seen it once that line is out.
@@ -365,13 +394,15 @@ pub async fn run(
     }
     tracing::info!(
         addr = ?addr,
-        db = %config.db.display(),
+        db = %config.db,
+        role = app.role(),
         workers = config.jobs.workers,
         filter_cache_bytes = config.filter_cache_bytes,
         "hycbf serving"
     );
 
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let follower = changes::spawn(app.clone(), stop_rx.clone());
     {
         let app = app.clone();
         tokio::spawn(async move {
@@ -395,6 +426,7 @@ pub async fn run(
         }
     }
     app.jobs.shutdown(grace).await;
+    let _ = follower.await;
     store.close().await;
     tracing::info!("hycbf stopped");
     Ok(())

@@ -98,6 +98,11 @@ impl GridCache {
         entries.insert(Self::key(id, grid, checksum), (values, stamp));
     }
 
+    /// Drops every grid of an automaton (it was deleted).
+    pub fn forget(&self, id: &str) {
+        self.entries.lock().unwrap_or_else(|e| e.into_inner()).retain(|k, _| k.0 != id);
+    }
+
     /// Grids held and their bytes.
     pub fn usage(&self) -> (usize, usize) {
         let entries = self.entries.lock().unwrap_or_else(|e| e.into_inner());

@@ -16,7 +16,7 @@ use crate::filter::FilterOutput;
 use crate::grid::ValueGrid;
 use crate::jobs::CancelReason;
 use crate::spec::SpecDoc;
-use crate::store::{CancelOutcome, JobStatus, Submission};
+use crate::store::{Admission, CancelOutcome, JobStatus, Submission};
 use crate::synthesis::{GridKey, GridKind};
 pub use crate::wire::syntax_error;
 use crate::wire::{self, BatchRequest, ErrorCode, FilterRequest, SimulateRequest};
@@ -92,12 +92,17 @@ pub async fn post_automaton(State(app): State<AppState>, body: JsonBody) -> Resu
     let (id, doc) = tokio::task::spawn_blocking(validate)
         .await
         .map_err(|e| ApiError::Internal(format!("validation panicked: {e}")))??;
-    // The queue limit is checked and the spec stored under one lock, so that concurrent POSTs
-    // cannot overshoot it; a refused spec is not stored, so nothing acknowledged is ever dropped.
-    let admission = app.admission.lock().await;
-    admit(&app, &id).await?;
-    let submission = app.store.submit(&doc).await?;
-    drop(admission);
+    // The queue limit is checked and the spec stored in one transaction, which the submissions of
+    // every process sharing the store take in turn: concurrent POSTs cannot overshoot it, and a
+    // refused spec is not stored, so nothing acknowledged is ever dropped.
+    let limit = app.config.max_queued_jobs;
+    let submission = match app.store.submit_within(&doc, Some(limit)).await? {
+        Admission::Accepted(s) => s,
+        Admission::QueueFull { queued, limit } => {
+            tracing::info!(queued, limit, automaton_id = %id, "spec refused: the job queue is full");
+            return Err(ApiError::TooManyJobs { limit, retry_after: QUEUE_RETRY_AFTER_SECS });
+        }
+    };
     let job = submission.job();
     let (status, existing) = match &submission {
         Submission::Created(_) => (StatusCode::ACCEPTED, false),
@@ -119,24 +124,6 @@ pub async fn post_automaton(State(app): State<AppState>, body: JsonBody) -> Resu
 /// `Retry-After` of a 429 `too_many_jobs`, in seconds: a hint, since how soon a worker frees up
 /// depends on the jobs ahead.
 pub const QUEUE_RETRY_AFTER_SECS: u64 = 5;
-
-/// 429 when the queue holds `max_queued_jobs` jobs and the spec would add one; a spec whose job
-/// is queued, running or succeeded already adds nothing and is always admitted.
-async fn admit(app: &AppState, automaton_id: &str) -> Result<(), ApiError> {
-    let limit = app.config.max_queued_jobs;
-    let counts = app.store.job_counts().await?;
-    let queued = counts.iter().find(|(s, _)| *s == JobStatus::Queued).map(|c| c.1).unwrap_or(0);
-    if (queued.max(0) as u64) < limit as u64 {
-        return Ok(());
-    }
-    if let Some(job) = app.store.job_for_automaton(automaton_id).await? {
-        if matches!(job.status, JobStatus::Queued | JobStatus::Running | JobStatus::Succeeded) {
-            return Ok(());
-        }
-    }
-    tracing::info!(queued, limit, "spec refused: the job queue is full");
-    Err(ApiError::TooManyJobs { limit, retry_after: QUEUE_RETRY_AFTER_SECS })
-}
 
 #[derive(Debug, Deserialize)]
 pub struct ListParams {
@@ -186,6 +173,7 @@ pub async fn delete_automaton(State(app): State<AppState>, Path(id): Path<String
         return Err(ApiError::NotFound(format!("there is no automaton {id}")));
     }
     app.filters.remove(&id);
+    app.plot_grids.forget(&id);
     tracing::info!(automaton_id = %id, "automaton deleted");
     Ok(StatusCode::NO_CONTENT.into_response())
 }

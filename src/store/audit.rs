@@ -1,16 +1,14 @@
-//! The audit of a database file: the committed completions of a job, every stored grid checked
-//! against its checksum, SQLite's integrity check and the file's size.
+//! The audit of a store: the committed completions of a job, every stored grid checked against
+//! its checksum, the database's own integrity check and its size.
 //!
 //! Owns: these read-only checks (crash tests and the soak run them). It must not repair anything.
 
-use sqlx::Row;
-
 use super::error::StoreError;
-use super::results::grid_from_row;
-use super::Store;
+use super::results::{GridRow, GRID_COLUMNS};
+use super::{Backend, Store};
 
 /// One committed result of a job (a row of `completions`).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
 pub struct Completion {
     pub job_id: String,
     pub automaton_id: String,
@@ -36,45 +34,35 @@ pub struct GridAudit {
 impl Store {
     /// The committed results of a job (one row per completion; a correct store has at most one).
     pub async fn completions(&self, job_id: &str) -> Result<Vec<Completion>, StoreError> {
-        let rows = sqlx::query(
-            "SELECT job_id, automaton_id, attempt, pid, grids, completed_at FROM completions WHERE job_id = ? \
-             ORDER BY rowid",
-        )
-        .bind(job_id)
-        .fetch_all(&self.pool)
-        .await?;
-        rows.iter()
-            .map(|r| {
-                Ok(Completion {
-                    job_id: r.try_get("job_id")?,
-                    automaton_id: r.try_get("automaton_id")?,
-                    attempt: r.try_get("attempt")?,
-                    pid: r.try_get("pid")?,
-                    grids: r.try_get("grids")?,
-                    completed_at: r.try_get("completed_at")?,
-                })
-            })
-            .collect()
+        let sql = format!(
+            "SELECT job_id, automaton_id, attempt, pid, grids, completed_at FROM completions WHERE job_id = $1 \
+             ORDER BY {}",
+            self.dialect().seq
+        );
+        Ok(on_pool!(self, pool => sqlx::query_as(&sql).bind(job_id).fetch_all(pool).await?))
+    }
+
+    /// Every completion in the store, and how many distinct jobs they belong to (equal in a
+    /// correct store).
+    pub async fn completion_counts(&self) -> Result<(i64, i64), StoreError> {
+        let sql = "SELECT COUNT(*), COUNT(DISTINCT job_id) FROM completions";
+        Ok(on_pool!(self, pool => sqlx::query_as(sql).fetch_one(pool).await?))
     }
 
     /// Decompresses every stored grid and checks its length and SHA-256 (one grid in memory at a time).
     pub async fn verify_all_grids(&self) -> Result<GridAudit, StoreError> {
-        let keys = sqlx::query("SELECT rowid AS r FROM grids ORDER BY rowid").fetch_all(&self.pool).await?;
+        let seq = self.dialect().seq;
+        let keys_sql = format!("SELECT {seq} FROM grids ORDER BY {seq}");
+        let one_sql = format!("SELECT {GRID_COLUMNS}, data FROM grids WHERE {seq} = $1");
+        let keys: Vec<i64> = on_pool!(self, pool => sqlx::query_scalar(&keys_sql).fetch_all(pool).await?);
         let mut audit = GridAudit::default();
         for k in keys {
-            let rowid: i64 = k.try_get("r")?;
-            let Some(row) = sqlx::query(
-                "SELECT automaton_id, mode, to_mode, kind, shape, bounds, checksum, raw_bytes, \
-                 length(data) AS stored_bytes, data FROM grids WHERE rowid = ?",
-            )
-            .bind(rowid)
-            .fetch_optional(&self.pool)
-            .await?
-            else {
-                continue;
-            };
-            let automaton: String = row.try_get("automaton_id")?;
-            let checked = grid_from_row(&row, true).and_then(|g| g.decode(&automaton).map(|_| g.meta.raw_bytes));
+            let row: Option<GridRow> =
+                on_pool!(self, pool => sqlx::query_as(&one_sql).bind(k).fetch_optional(pool).await?);
+            let Some(row) = row else { continue };
+            let automaton = row.automaton_id.clone();
+            let checked =
+                super::EncodedGrid::try_from(row).and_then(|g| g.decode(&automaton).map(|_| g.meta.raw_bytes));
             match checked {
                 Ok(raw) => {
                     audit.verified += 1;
@@ -86,15 +74,22 @@ impl Store {
         Ok(audit)
     }
 
-    /// SQLite's `PRAGMA integrity_check`: `["ok"]` for a sound file, else the problems found.
+    /// The database's integrity check: `["ok"]` for a sound store, else the problems found.
+    /// SQLite: `PRAGMA integrity_check`. PostgreSQL: no invalid index and no succeeded job
+    /// without its report.
     pub async fn integrity_check(&self) -> Result<Vec<String>, StoreError> {
-        Ok(sqlx::query_scalar("PRAGMA integrity_check").fetch_all(&self.pool).await?)
+        match &self.backend {
+            Backend::Sqlite(pool) => super::sqlite::integrity_check(pool).await,
+            Backend::Postgres(pool) => super::postgres::integrity_check(pool).await,
+        }
     }
 
-    /// The size of the database in bytes (pages in use and free, without the WAL).
+    /// The size of the database in bytes (SQLite: pages in use and free, without the WAL;
+    /// PostgreSQL: `pg_database_size`).
     pub async fn size_bytes(&self) -> Result<u64, StoreError> {
-        let pages: i64 = sqlx::query_scalar("PRAGMA page_count").fetch_one(&self.pool).await?;
-        let page: i64 = sqlx::query_scalar("PRAGMA page_size").fetch_one(&self.pool).await?;
-        Ok((pages.max(0) * page.max(0)) as u64)
+        match &self.backend {
+            Backend::Sqlite(pool) => super::sqlite::size_bytes(pool).await,
+            Backend::Postgres(pool) => super::postgres::size_bytes(pool).await,
+        }
     }
 }

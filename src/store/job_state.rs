@@ -2,11 +2,13 @@
 //! with heartbeats, cancel requests, re-queueing on shutdown and the reclaiming of jobs whose
 //! process died.
 //!
-//! Owns: the job records and every statement that moves a job. Each transition is one statement
-//! or one `BEGIN IMMEDIATE` transaction guarded by the job's status and attempt, so two processes
-//! never both claim a job and a worker that lost its claim can never complete the job: the result
-//! write is fenced and records its completion in the same transaction. It must not run
-//! syntheses: `jobs` does.
+//! Owns: the job records and every statement that moves a job, the same on both databases. Each
+//! transition is one statement or one write transaction guarded by the job's status and attempt,
+//! so two processes never both claim a job and a worker that lost its claim can never complete
+//! the job: the result write is fenced and records its completion in the same transaction. On
+//! PostgreSQL a claim locks the row it takes and skips rows other claims hold (`FOR UPDATE SKIP
+//! LOCKED`), and every timestamp is the database server's, so processes on machines whose clocks
+//! differ agree on which heartbeat is stale. It must not run syntheses: `jobs` does.
 
 use std::str::FromStr;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -14,12 +16,12 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use sqlx::sqlite::SqliteConnection;
-use sqlx::{Connection, Row};
+use sqlx::Row;
 
+use super::changes::ChangeKind;
 use super::codec::{hex, EncodedSynthesis};
-use super::error::{corrupt, StoreError};
-use super::{discard_after_failed_transaction, now_ms, Store};
+use super::error::{corrupt, over_cap, StoreError};
+use super::Store;
 use crate::synthesis::SynthesisProgress;
 
 /// The life cycle of a synthesis job.
@@ -132,53 +134,85 @@ pub(super) fn new_job_id(automaton_id: &str) -> String {
 pub(super) const JOB_COLUMNS: &str = "id, automaton_id, status, progress_fraction, progress_stage, progress_step, \
      progress_residual, error, attempts, cancel_requested, created_at, queued_at, started_at, finished_at, heartbeat_at";
 
-pub(super) fn job_from_row(row: &sqlx::sqlite::SqliteRow) -> Result<JobRecord, StoreError> {
-    let id: String = row.try_get("id")?;
-    let status: String = row.try_get("status")?;
-    Ok(JobRecord {
-        status: status.parse().map_err(|e| corrupt(format!("job {id}"), e))?,
-        automaton_id: row.try_get("automaton_id")?,
-        fraction: row.try_get("progress_fraction")?,
-        stage: row.try_get("progress_stage")?,
-        step: row.try_get("progress_step")?,
-        residual: row.try_get("progress_residual")?,
-        error: row.try_get("error")?,
-        attempts: row.try_get("attempts")?,
-        cancel_requested: row.try_get::<i64, _>("cancel_requested")? != 0,
-        created_at: row.try_get("created_at")?,
-        queued_at: row.try_get("queued_at")?,
-        started_at: row.try_get("started_at")?,
-        finished_at: row.try_get("finished_at")?,
-        heartbeat_at: row.try_get("heartbeat_at")?,
-        id,
-    })
+/// A job row as either database returns it.
+#[derive(sqlx::FromRow)]
+pub(super) struct JobRow {
+    id: String,
+    automaton_id: String,
+    status: String,
+    progress_fraction: f64,
+    progress_stage: Option<String>,
+    progress_step: Option<i64>,
+    progress_residual: Option<f64>,
+    error: Option<String>,
+    attempts: i64,
+    cancel_requested: bool,
+    created_at: i64,
+    queued_at: i64,
+    started_at: Option<i64>,
+    finished_at: Option<i64>,
+    heartbeat_at: Option<i64>,
+}
+
+impl TryFrom<JobRow> for JobRecord {
+    type Error = StoreError;
+    fn try_from(r: JobRow) -> Result<JobRecord, StoreError> {
+        Ok(JobRecord {
+            status: r.status.parse().map_err(|e| corrupt(format!("job {}", r.id), e))?,
+            automaton_id: r.automaton_id,
+            fraction: r.progress_fraction,
+            stage: r.progress_stage,
+            step: r.progress_step,
+            residual: r.progress_residual,
+            error: r.error,
+            attempts: r.attempts,
+            cancel_requested: r.cancel_requested,
+            created_at: r.created_at,
+            queued_at: r.queued_at,
+            started_at: r.started_at,
+            finished_at: r.finished_at,
+            heartbeat_at: r.heartbeat_at,
+            id: r.id,
+        })
+    }
+}
+
+#[derive(sqlx::FromRow)]
+struct ClaimRow {
+    id: String,
+    automaton_id: String,
+    attempts: i64,
 }
 
 impl Store {
     pub async fn job(&self, job_id: &str) -> Result<Option<JobRecord>, StoreError> {
-        let row = sqlx::query(&format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = ?"))
-            .bind(job_id)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(|r| job_from_row(&r)).transpose()
+        self.job_where("id", job_id).await
     }
 
     pub async fn job_for_automaton(&self, automaton_id: &str) -> Result<Option<JobRecord>, StoreError> {
-        let row = sqlx::query(&format!("SELECT {JOB_COLUMNS} FROM jobs WHERE automaton_id = ?"))
-            .bind(automaton_id)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(|r| job_from_row(&r)).transpose()
+        self.job_where("automaton_id", automaton_id).await
+    }
+
+    async fn job_where(&self, column: &str, value: &str) -> Result<Option<JobRecord>, StoreError> {
+        let sql = format!("SELECT {JOB_COLUMNS} FROM jobs WHERE {column} = $1");
+        let row: Option<JobRow> = on_pool!(self, pool => sqlx::query_as(&sql).bind(value).fetch_optional(pool).await?);
+        row.map(JobRecord::try_from).transpose()
     }
 
     /// Claims the oldest queued job atomically (one statement), marking it running.
     pub async fn claim_next(&self) -> Result<Option<ClaimedJob>, StoreError> {
-        self.claim("SELECT id FROM jobs WHERE status = 'queued' ORDER BY queued_at, rowid LIMIT 1", None).await
+        let d = self.dialect();
+        let select = format!(
+            "SELECT id FROM jobs WHERE status = 'queued' ORDER BY queued_at, {} LIMIT 1{}",
+            d.seq, d.claim_lock
+        );
+        self.claim(&select, None).await
     }
 
     /// Claims one particular job if it is queued.
     pub async fn claim_job(&self, job_id: &str) -> Result<Option<ClaimedJob>, StoreError> {
-        self.claim("SELECT id FROM jobs WHERE status = 'queued' AND id = ?2", Some(job_id)).await
+        let select = format!("SELECT id FROM jobs WHERE status = 'queued' AND id = $1{}", self.dialect().claim_lock);
+        self.claim(&select, Some(job_id)).await
     }
 
     async fn claim(&self, select: &str, job_id: Option<&str>) -> Result<Option<ClaimedJob>, StoreError> {
@@ -186,26 +220,21 @@ impl Store {
     }
 
     async fn claim_once(&self, select: &str, job_id: Option<&str>) -> Result<Option<ClaimedJob>, StoreError> {
-        let now = now_ms();
+        let now = self.dialect().now;
         let sql = format!(
-            "UPDATE jobs SET status = 'running', attempts = attempts + 1, started_at = ?1, heartbeat_at = ?1, \
-             finished_at = NULL, error = NULL, cancel_requested = 0, progress_fraction = 0, \
+            "UPDATE jobs SET status = 'running', attempts = attempts + 1, started_at = {now}, heartbeat_at = {now}, \
+             finished_at = NULL, error = NULL, cancel_requested = FALSE, progress_fraction = 0, \
              progress_stage = 'starting', progress_step = 0, progress_residual = NULL \
              WHERE id = ({select}) AND status = 'queued' RETURNING id, automaton_id, attempts"
         );
-        let mut q = sqlx::query(&sql).bind(now);
-        if let Some(id) = job_id {
-            q = q.bind(id);
-        }
-        let row = q.fetch_optional(&self.pool).await?;
-        row.map(|r| {
-            Ok(ClaimedJob {
-                id: r.try_get("id")?,
-                automaton_id: r.try_get("automaton_id")?,
-                attempts: r.try_get("attempts")?,
-            })
-        })
-        .transpose()
+        let row: Option<ClaimRow> = on_pool!(self, pool => {
+            let mut q = sqlx::query_as(&sql);
+            if let Some(id) = job_id {
+                q = q.bind(id);
+            }
+            q.fetch_optional(pool).await?
+        });
+        Ok(row.map(|r| ClaimedJob { id: r.id, automaton_id: r.automaton_id, attempts: r.attempts }))
     }
 
     /// Records a running job's progress and heartbeat. Returns `Some(cancel_requested)` while the
@@ -215,41 +244,43 @@ impl Store {
         job: &ClaimedJob,
         p: Option<&SynthesisProgress>,
     ) -> Result<Option<bool>, StoreError> {
-        let now = now_ms();
-        let row = match p {
-            Some(p) => sqlx::query(
-                "UPDATE jobs SET progress_fraction = ?, progress_stage = ?, progress_step = ?, progress_residual = ?, \
-                     heartbeat_at = ? WHERE id = ? AND status = 'running' AND attempts = ? RETURNING cancel_requested",
-            )
-            .bind(if p.fraction.is_finite() { p.fraction.clamp(0.0, 1.0) } else { 0.0 })
-            .bind(&p.stage)
-            .bind(i64::try_from(p.step).unwrap_or(i64::MAX))
-            .bind(p.residual.filter(|r| r.is_finite()))
-            .bind(now)
-            .bind(&job.id)
-            .bind(job.attempts)
-            .fetch_optional(&self.pool)
-            .await?,
+        let now = self.dialect().now;
+        let cancel: Option<bool> = match p {
+            Some(p) => {
+                let sql = format!(
+                    "UPDATE jobs SET progress_fraction = $1, progress_stage = $2, progress_step = $3, \
+                     progress_residual = $4, heartbeat_at = {now} WHERE id = $5 AND status = 'running' AND attempts = $6 \
+                     RETURNING cancel_requested"
+                );
+                let fraction = if p.fraction.is_finite() { p.fraction.clamp(0.0, 1.0) } else { 0.0 };
+                let step = i64::try_from(p.step).unwrap_or(i64::MAX);
+                let residual = p.residual.filter(|r| r.is_finite());
+                on_pool!(self, pool => sqlx::query_scalar(&sql)
+                    .bind(fraction)
+                    .bind(&p.stage)
+                    .bind(step)
+                    .bind(residual)
+                    .bind(&job.id)
+                    .bind(job.attempts)
+                    .fetch_optional(pool)
+                    .await?)
+            }
             None => {
-                sqlx::query(
-                    "UPDATE jobs SET heartbeat_at = ? WHERE id = ? AND status = 'running' AND attempts = ? \
-                     RETURNING cancel_requested",
-                )
-                .bind(now)
-                .bind(&job.id)
-                .bind(job.attempts)
-                .fetch_optional(&self.pool)
-                .await?
+                let sql = format!(
+                    "UPDATE jobs SET heartbeat_at = {now} WHERE id = $1 AND status = 'running' AND attempts = $2 \
+                     RETURNING cancel_requested"
+                );
+                on_pool!(self, pool => sqlx::query_scalar(&sql).bind(&job.id).bind(job.attempts).fetch_optional(pool).await?)
             }
         };
-        row.map(|r| Ok(r.try_get::<i64, _>("cancel_requested")? != 0)).transpose()
+        Ok(cancel)
     }
 
-    /// Stores a synthesis's grids and report, marks its job succeeded and records the completion,
-    /// in one transaction. The write is fenced: it commits only if the job is still `running`
-    /// under this claim's attempt. False (and nothing written) when it is not: deleted meanwhile,
-    /// or reaped as stale and claimed again (by this process or another), so a worker that lost
-    /// its claim can never complete the job a second time.
+    /// Stores a synthesis's grids and report, marks its job succeeded, records the completion
+    /// and logs the change, in one transaction. The write is fenced: it commits only if the job
+    /// is still `running` under this claim's attempt. False (and nothing written) when it is
+    /// not: deleted meanwhile, or reaped as stale and claimed again (by this process or another),
+    /// so a worker that lost its claim can never complete the job a second time.
     pub async fn finish_success(&self, job: &ClaimedJob, result: &EncodedSynthesis) -> Result<bool, StoreError> {
         let what = || {
             let bytes: usize = result.grids.iter().map(|g| g.data.len()).sum();
@@ -264,73 +295,75 @@ impl Store {
     }
 
     async fn finish_success_once(&self, job: &ClaimedJob, result: &EncodedSynthesis) -> Result<bool, StoreError> {
-        let mut conn = self.pool.acquire().await?;
-        let r = Self::finish_success_tx(&mut conn, job, result).await;
-        if r.is_err() {
-            discard_after_failed_transaction(&mut conn);
-        }
-        r
-    }
-
-    async fn finish_success_tx(
-        conn: &mut SqliteConnection,
-        job: &ClaimedJob,
-        result: &EncodedSynthesis,
-    ) -> Result<bool, StoreError> {
-        let now = now_ms();
-        let mut tx = conn.begin_with("BEGIN IMMEDIATE").await?;
-        let updated = sqlx::query(
-            "UPDATE jobs SET status = 'succeeded', finished_at = ?1, heartbeat_at = ?1, progress_fraction = 1, \
-             progress_stage = 'done', error = NULL WHERE id = ?2 AND status = 'running' AND attempts = ?3",
-        )
-        .bind(now)
-        .bind(&job.id)
-        .bind(job.attempts)
-        .execute(&mut *tx)
-        .await?
-        .rows_affected();
-        if updated != 1 {
-            tx.rollback().await?;
-            return Ok(false);
-        }
-        sqlx::query("DELETE FROM grids WHERE automaton_id = ?").bind(&job.automaton_id).execute(&mut *tx).await?;
-        for g in &result.grids {
-            let m = &g.meta;
-            sqlx::query(
-                "INSERT INTO grids (automaton_id, mode, to_mode, kind, shape, bounds, checksum, raw_bytes, data) \
-                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            )
-            .bind(&job.automaton_id)
-            .bind(&m.key.mode)
-            .bind(&m.key.to)
-            .bind(m.key.kind.as_str())
-            .bind(serde_json::to_string(&m.shape).expect("a shape serialises"))
-            .bind(serde_json::to_string(&m.bounds).expect("bounds serialise"))
-            .bind(&m.checksum)
-            .bind(m.raw_bytes as i64)
-            .bind(&g.data)
-            .execute(&mut *tx)
-            .await?;
-        }
-        sqlx::query("INSERT OR REPLACE INTO reports (automaton_id, report, created_at) VALUES (?, ?, ?)")
-            .bind(&job.automaton_id)
-            .bind(&result.report_json)
-            .bind(now)
-            .execute(&mut *tx)
-            .await?;
-        sqlx::query(
-            "INSERT INTO completions (job_id, automaton_id, attempt, pid, grids, completed_at) VALUES (?, ?, ?, ?, ?, ?)",
-        )
-        .bind(&job.id)
-        .bind(&job.automaton_id)
-        .bind(job.attempts)
-        .bind(i64::from(std::process::id()))
-        .bind(result.grids.len() as i64)
-        .bind(now)
-        .execute(&mut *tx)
-        .await?;
-        tx.commit().await?;
-        Ok(true)
+        let d = self.dialect();
+        let now = d.now;
+        let cap = self.options.max_db_bytes;
+        let fenced = format!(
+            "UPDATE jobs SET status = 'succeeded', finished_at = {now}, heartbeat_at = {now}, progress_fraction = 1, \
+             progress_stage = 'done', error = NULL WHERE id = $1 AND status = 'running' AND attempts = $2"
+        );
+        let report = format!(
+            "INSERT INTO reports (automaton_id, report, created_at) VALUES ($1, $2, {now}) \
+             ON CONFLICT (automaton_id) DO UPDATE SET report = excluded.report, created_at = excluded.created_at"
+        );
+        let completion = format!(
+            "INSERT INTO completions (job_id, automaton_id, attempt, pid, grids, completed_at) \
+             VALUES ($1, $2, $3, $4, $5, {now})"
+        );
+        let adding: u64 =
+            result.grids.iter().map(|g| g.data.len() as u64 + 512).sum::<u64>() + result.report_json.len() as u64;
+        write_tx!(self, tx => {
+            if let (Some(lock), Some(_), Some(_)) = (d.admission_lock, cap, d.size_query) {
+                sqlx::query(lock).execute(&mut *tx).await?;
+            }
+            if let Some(lock) = d.lock_automaton {
+                sqlx::query(lock).bind(&job.automaton_id).execute(&mut *tx).await?;
+            }
+            let updated =
+                sqlx::query(&fenced).bind(&job.id).bind(job.attempts).execute(&mut *tx).await?.rows_affected();
+            if updated != 1 {
+                tx.rollback().await?;
+                return Ok(false);
+            }
+            if let (Some(size_query), Some(cap)) = (d.size_query, cap) {
+                let size: i64 = sqlx::query_scalar(size_query).fetch_one(&mut *tx).await?;
+                if size.max(0) as u64 + adding > cap {
+                    tx.rollback().await?;
+                    return Err(over_cap(size.max(0) as u64, adding, cap));
+                }
+            }
+            sqlx::query("DELETE FROM grids WHERE automaton_id = $1").bind(&job.automaton_id).execute(&mut *tx).await?;
+            for g in &result.grids {
+                let m = &g.meta;
+                sqlx::query(
+                    "INSERT INTO grids (automaton_id, mode, to_mode, kind, shape, bounds, checksum, raw_bytes, data) \
+                     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
+                )
+                .bind(&job.automaton_id)
+                .bind(&m.key.mode)
+                .bind(&m.key.to)
+                .bind(m.key.kind.as_str())
+                .bind(serde_json::to_string(&m.shape).expect("a shape serialises"))
+                .bind(serde_json::to_string(&m.bounds).expect("bounds serialise"))
+                .bind(&m.checksum)
+                .bind(m.raw_bytes as i64)
+                .bind(&g.data)
+                .execute(&mut *tx)
+                .await?;
+            }
+            sqlx::query(&report).bind(&job.automaton_id).bind(&result.report_json).execute(&mut *tx).await?;
+            sqlx::query(&completion)
+                .bind(&job.id)
+                .bind(&job.automaton_id)
+                .bind(job.attempts)
+                .bind(i64::from(std::process::id()))
+                .bind(result.grids.len() as i64)
+                .execute(&mut *tx)
+                .await?;
+            record_change!(tx, d, &job.automaton_id, ChangeKind::Finished);
+            tx.commit().await?;
+            Ok(true)
+        })
     }
 
     /// Ends a running job as failed with a message. False when it was not running.
@@ -348,65 +381,59 @@ impl Store {
     }
 
     async fn finish_once(&self, job: &ClaimedJob, status: &str, error: Option<&str>) -> Result<bool, StoreError> {
-        let now = now_ms();
-        let n = sqlx::query(
-            "UPDATE jobs SET status = ?, error = ?, finished_at = ?, heartbeat_at = ? \
-             WHERE id = ? AND status = 'running' AND attempts = ?",
-        )
-        .bind(status)
-        .bind(error)
-        .bind(now)
-        .bind(now)
-        .bind(&job.id)
-        .bind(job.attempts)
-        .execute(&self.pool)
-        .await?
-        .rows_affected();
+        let now = self.dialect().now;
+        let sql = format!(
+            "UPDATE jobs SET status = $1, error = $2, finished_at = {now}, heartbeat_at = {now} \
+             WHERE id = $3 AND status = 'running' AND attempts = $4"
+        );
+        let n = on_pool!(self, pool => sqlx::query(&sql)
+            .bind(status)
+            .bind(error)
+            .bind(&job.id)
+            .bind(job.attempts)
+            .execute(pool)
+            .await?
+            .rows_affected());
         Ok(n == 1)
     }
 
     /// Puts a running job back in the queue (at its old place) so it resumes later.
     pub async fn requeue(&self, job: &ClaimedJob) -> Result<bool, StoreError> {
+        let sql = "UPDATE jobs SET status = 'queued', cancel_requested = FALSE, progress_stage = 'interrupted', \
+                   heartbeat_at = NULL WHERE id = $1 AND status = 'running' AND attempts = $2";
         let n = self
             .write(
                 || format!("the re-queueing of job {}", job.id),
                 || async move {
-                    Ok(sqlx::query(
-                        "UPDATE jobs SET status = 'queued', cancel_requested = 0, progress_stage = 'interrupted', \
-                         heartbeat_at = NULL WHERE id = ? AND status = 'running' AND attempts = ?",
-                    )
-                    .bind(&job.id)
-                    .bind(job.attempts)
-                    .execute(&self.pool)
-                    .await?
-                    .rows_affected())
+                    Ok(on_pool!(self, pool => sqlx::query(sql)
+                        .bind(&job.id)
+                        .bind(job.attempts)
+                        .execute(pool)
+                        .await?
+                        .rows_affected()))
                 },
             )
             .await?;
         Ok(n == 1)
     }
 
-    /// Cancels a queued job at once, or flags a running one for its worker.
+    /// Cancels a queued job at once, or flags a running one for its worker (which sees the flag
+    /// with its next heartbeat, in whichever process it runs).
     pub async fn request_cancel(&self, job_id: &str) -> Result<CancelOutcome, StoreError> {
         self.write(|| format!("the cancellation of job {job_id}"), || self.request_cancel_once(job_id)).await
     }
 
     async fn request_cancel_once(&self, job_id: &str) -> Result<CancelOutcome, StoreError> {
-        let now = now_ms();
-        let n = sqlx::query("UPDATE jobs SET status = 'cancelled', finished_at = ? WHERE id = ? AND status = 'queued'")
-            .bind(now)
-            .bind(job_id)
-            .execute(&self.pool)
-            .await?
-            .rows_affected();
+        let cancel_queued = format!(
+            "UPDATE jobs SET status = 'cancelled', finished_at = {} WHERE id = $1 AND status = 'queued'",
+            self.dialect().now
+        );
+        let flag_running = "UPDATE jobs SET cancel_requested = TRUE WHERE id = $1 AND status = 'running'";
+        let n = on_pool!(self, pool => sqlx::query(&cancel_queued).bind(job_id).execute(pool).await?.rows_affected());
         if n == 1 {
             return Ok(CancelOutcome::Cancelled);
         }
-        let n = sqlx::query("UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND status = 'running'")
-            .bind(job_id)
-            .execute(&self.pool)
-            .await?
-            .rows_affected();
+        let n = on_pool!(self, pool => sqlx::query(flag_running).bind(job_id).execute(pool).await?.rows_affected());
         if n == 1 {
             return Ok(CancelOutcome::Requested);
         }
@@ -421,57 +448,59 @@ impl Store {
         })
     }
 
-    /// Finds running jobs whose heartbeat is older than `stale_ms` (their process died) and
-    /// queues them again, or fails them once they have been started `max_attempts` times.
-    /// Jobs named in `live` run in this process and are left alone.
+    /// Finds running jobs whose heartbeat is older than `stale_ms` by the database's clock
+    /// (their process died, on this machine or another) and queues them again, or fails them
+    /// once they have been started `max_attempts` times. Jobs named in `live` run in this
+    /// process and are left alone.
     pub async fn reclaim_stale(
         &self,
         stale_ms: i64,
         max_attempts: i64,
         live: &[String],
     ) -> Result<Vec<Reclaimed>, StoreError> {
-        let cutoff = now_ms() - stale_ms;
-        let rows = sqlx::query(
-            "SELECT id, attempts FROM jobs WHERE status = 'running' AND (heartbeat_at IS NULL OR heartbeat_at < ?)",
-        )
-        .bind(cutoff)
-        .fetch_all(&self.pool)
-        .await?;
+        let now = self.dialect().now;
+        let stale = format!("status = 'running' AND (heartbeat_at IS NULL OR heartbeat_at < {now} - $1)");
+        let select = format!("SELECT id, attempts FROM jobs WHERE {stale}");
+        let found: Vec<(String, i64)> = on_pool!(self, pool => {
+            let rows = sqlx::query(&select).bind(stale_ms).fetch_all(pool).await?;
+            let mut found = Vec::with_capacity(rows.len());
+            for r in rows {
+                found.push((r.try_get("id")?, r.try_get("attempts")?));
+            }
+            found
+        });
+        // The guard is repeated in each update: a heartbeat that arrived since the select wins.
+        let guard = "WHERE id = $2 AND status = 'running' AND (heartbeat_at IS NULL OR heartbeat_at < ".to_string()
+            + now
+            + " - $1)";
+        let requeue = format!(
+            "UPDATE jobs SET status = 'queued', cancel_requested = FALSE, progress_stage = 'interrupted' {guard}"
+        );
+        let fail = format!("UPDATE jobs SET status = 'failed', error = $3, finished_at = {now} {guard}");
         let mut out = Vec::new();
-        for r in rows {
-            let id: String = r.try_get("id")?;
-            let attempts: i64 = r.try_get("attempts")?;
+        for (id, attempts) in found {
             if live.contains(&id) {
                 continue;
             }
-            let guard = "WHERE id = ? AND status = 'running' AND (heartbeat_at IS NULL OR heartbeat_at < ?)";
             let requeued = attempts < max_attempts;
             let idr = id.as_str();
-            let n = self.write(|| format!("the reclaiming of stale job {idr}"), || async move {
-            Ok(if requeued {
-                sqlx::query(&format!(
-                    "UPDATE jobs SET status = 'queued', cancel_requested = 0, progress_stage = 'interrupted' {guard}"
-                ))
-                .bind(idr)
-                .bind(cutoff)
-                .execute(&self.pool)
-                .await?
-                .rows_affected()
-            } else {
-                let msg = format!(
-                    "the job was interrupted {attempts} times (its process stopped while running it) and is not retried \
-                     again; POST the spec again to retry"
-                );
-                sqlx::query(&format!("UPDATE jobs SET status = 'failed', error = ?, finished_at = ? {guard}"))
-                    .bind(msg)
-                    .bind(now_ms())
-                    .bind(idr)
-                    .bind(cutoff)
-                    .execute(&self.pool)
-                    .await?
-                    .rows_affected()
-            })
-            }).await?;
+            let msg = format!(
+                "the job was interrupted {attempts} times (its process stopped while running it) and is not retried \
+                 again; POST the spec again to retry"
+            );
+            let (requeue, fail, msg) = (&requeue, &fail, &msg);
+            let n = self
+                .write(
+                    || format!("the reclaiming of stale job {idr}"),
+                    || async move {
+                        Ok(on_pool!(self, pool => if requeued {
+                            sqlx::query(requeue).bind(stale_ms).bind(idr).execute(pool).await?.rows_affected()
+                        } else {
+                            sqlx::query(fail).bind(stale_ms).bind(idr).bind(msg).execute(pool).await?.rows_affected()
+                        }))
+                    },
+                )
+                .await?;
             if n == 1 {
                 out.push(Reclaimed { job_id: id, requeued });
             }
@@ -481,11 +510,10 @@ impl Store {
 
     /// Number of jobs in each status (every status listed, zero included).
     pub async fn job_counts(&self) -> Result<Vec<(JobStatus, i64)>, StoreError> {
-        let rows = sqlx::query("SELECT status, COUNT(*) AS n FROM jobs GROUP BY status").fetch_all(&self.pool).await?;
+        let sql = "SELECT status, COUNT(*) AS n FROM jobs GROUP BY status";
+        let rows: Vec<(String, i64)> = on_pool!(self, pool => sqlx::query_as(sql).fetch_all(pool).await?);
         let mut counts: Vec<(JobStatus, i64)> = JobStatus::ALL.iter().map(|s| (*s, 0)).collect();
-        for r in rows {
-            let s: String = r.try_get("status")?;
-            let n: i64 = r.try_get("n")?;
+        for (s, n) in rows {
             if let Ok(st) = s.parse::<JobStatus>() {
                 if let Some(c) = counts.iter_mut().find(|c| c.0 == st) {
                     c.1 = n;

@@ -1,18 +1,18 @@
 //! An in-process server for tests: `service::run` on a random loopback port and a temporary SQLite
-//! file, with an injected synthesizer ([`TestSynth`]) for jobs whose timing matters and request
+//! file or a given store ([`crate::db::TestDb`]), with an injected synthesizer ([`TestSynth`]) for jobs whose timing matters and request
 //! helpers that answer status and JSON (or text).
 //!
 //! Owns: only the test scaffolding around the library's own service (its configuration for a busy
 //! test machine, start-up, graceful shutdown, requests). It must not replace any part of the
 //! service: tests that need the `hycbf serve` process itself use [`super::process::ServerProcess`].
 
-use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use hycbf::jobs::{JobConfig, Synthesizer};
 use hycbf::service::{self, ServiceConfig, ServiceError};
+use hycbf::store::StoreLocation;
 use hycbf::synthesis::{synthesize, SynthesisError, SynthesisProgress};
 use serde_json::Value;
 
@@ -61,8 +61,8 @@ impl TestSynth {
 
 /// The tests' configuration on `db`: one worker with two solver threads at normal priority (the
 /// test machine is busy), fast heartbeats, no job time limit, a 5 s shutdown grace.
-pub fn test_config(db: &Path, synth: &TestSynth) -> ServiceConfig {
-    let mut c = ServiceConfig::new(db.to_path_buf());
+pub fn test_config(db: impl Into<StoreLocation>, synth: &TestSynth) -> ServiceConfig {
+    let mut c = ServiceConfig::new(db);
     c.jobs = JobConfig {
         workers: 1,
         solver_threads: 2,
@@ -83,7 +83,7 @@ pub fn test_config(db: &Path, synth: &TestSynth) -> ServiceConfig {
 pub struct Server {
     pub base: String,
     pub client: reqwest::Client,
-    pub db: PathBuf,
+    pub db: StoreLocation,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     handle: Option<tokio::task::JoinHandle<Result<(), ServiceError>>>,
     _dir: Option<tempfile::TempDir>,
@@ -99,9 +99,23 @@ impl Server {
         s
     }
 
+    /// Starts on the test's store (kept by the caller) with [`test_config`] changed by `configure`.
+    pub async fn start_in(
+        db: &crate::db::TestDb,
+        synth: &TestSynth,
+        configure: impl FnOnce(&mut ServiceConfig),
+    ) -> Server {
+        Server::start_on(db.location(), synth, configure).await
+    }
+
     /// Starts on `db` (kept by the caller) and waits until `/healthz` answers 200.
-    pub async fn start_on(db: &Path, synth: &TestSynth, configure: impl FnOnce(&mut ServiceConfig)) -> Server {
-        let mut config = test_config(db, synth);
+    pub async fn start_on(
+        db: impl Into<StoreLocation>,
+        synth: &TestSynth,
+        configure: impl FnOnce(&mut ServiceConfig),
+    ) -> Server {
+        let db: StoreLocation = db.into();
+        let mut config = test_config(&db, synth);
         configure(&mut config);
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
@@ -116,7 +130,7 @@ impl Server {
             assert!(started.elapsed() < Duration::from_secs(20), "the server did not come up");
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
-        Server { base, client, db: db.to_path_buf(), stop: Some(tx), handle: Some(handle), _dir: None }
+        Server { base, client, db, stop: Some(tx), handle: Some(handle), _dir: None }
     }
 
     /// Shuts down gracefully and waits for `run` to return.
