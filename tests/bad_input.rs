@@ -2,7 +2,8 @@
 //! 4xx (never a 5xx, never a hang: the client gives each 30 s) with the error code asserted, a
 //! message naming the problem and, where the mistake is inside the body, its JSON path. After all
 //! of them the server is healthy, a good request still works, and its resident memory has not
-//! grown by more than 64 MiB over its value after warm-up.
+//! grown by more than 64 MiB over its value after warm-up. It runs on a SQLite file
+//! (`sqlite::NAME`) and on a PostgreSQL database (`postgres::NAME`).
 //!
 //! The memory bound: the largest body the server reads is 2 MiB (`--max-body-bytes`), and the
 //! worst case of one request (a 2 MiB array parsed into a `serde_json::Value`, about 32 bytes a
@@ -12,9 +13,11 @@
 
 mod common;
 
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use common::BIN;
+use hycbf_testkit::db::TestDb;
 use hycbf_testkit::fixtures::small_acc;
 use hycbf_testkit::server::ServerProcess;
 use reqwest::Method;
@@ -789,9 +792,8 @@ fn cases(id: &str) -> Vec<Case> {
     ]
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn bad_requests_get_4xx_with_a_code_a_message_and_a_path() {
-    let s = ServerProcess::start(BIN, &[], &[]).await;
+async fn bad_requests_get_4xx_with_a_code_a_message_and_a_path(db: TestDb) {
+    let s = ServerProcess::start_on(BIN, Path::new(&db.arg()), &[], &[]).await;
     let id = s.synthesised(&small_acc("bad-input-base"), None).await;
     let good_q = json!({"mode": "dry", "state": [20, 22.5, 60], "u_nom": [3000]});
     // Warm up: every route once, so that lazily built state (the filter cache) is in the baseline.
@@ -885,3 +887,5 @@ async fn bad_requests_get_4xx_with_a_code_a_message_and_a_path() {
     let log = s.stderr();
     assert!(!log.contains("panicked"), "the server panicked:\n{log}");
 }
+
+hycbf_testkit::store_tests!(bad_requests_get_4xx_with_a_code_a_message_and_a_path);

@@ -2,7 +2,9 @@
 //! results are written, while specs are POSTed), restarts on the same database, and then proof
 //! that nothing acknowledged was lost, no job completed twice and every grid verifies. Also a
 //! write lock held by another connection (busy retries) and a full database (a size cap that
-//! yields a real SQLITE_FULL; an ignored variant on a small tmpfs).
+//! yields a real SQLITE_FULL; an ignored variant on a small tmpfs). Each runs on a SQLite file
+//! (`sqlite::NAME`) and on a PostgreSQL database (`postgres::NAME`), where the lock is a table
+//! lock held past `lock_timeout` and the cap is the store's own.
 //!
 //! The random schedule is seeded: the seed is printed, `HYCBF_CRASH_SEED=N` repeats it.
 
@@ -14,8 +16,9 @@ use std::time::{Duration, Instant};
 use hycbf::jobs::{self, CancelToken, JobOutcome};
 use hycbf::montecarlo::SplitMix64;
 use hycbf::spec::Automaton;
-use hycbf::store::{JobStatus, Store, StoreError, StoreOptions};
+use hycbf::store::{JobStatus, Store, StoreError, StoreLocation, StoreOptions};
 use hycbf::ValueGrid;
+use hycbf_testkit::db::{scalar, TestDb};
 use hycbf_testkit::fixtures::acc;
 use hycbf_testkit::server::{ChildServer, Serve, Stderr};
 use serde_json::Value;
@@ -43,9 +46,9 @@ fn seed() -> u64 {
 /// A server process on a database file, its log appended to `log`: the test kit's harness with
 /// the crash tests' flags (a killed server's jobs are reclaimed after a second, and never failed
 /// for their number of attempts).
-async fn start(db: &Path, log: &Path, extra: &[&str]) -> ChildServer {
+async fn start(db: &TestDb, log: &Path, extra: &[&str]) -> ChildServer {
     let srv = Serve::new(BIN)
-        .db(db)
+        .db(db.arg())
         .clear_hycbf_env()
         .args(["--solver-priority", "normal", "--solver-threads", "2"])
         .args(["--job-stale-secs", "1", "--job-max-attempts", "1000"])
@@ -147,8 +150,8 @@ async fn download_and_verify(c: &reqwest::Client, srv: &ChildServer, id: &str) -
 /// Opens the file with the library's store and checks it: integrity, every grid's SHA-256, and
 /// exactly one completion per job that succeeded (none for the others). Returns (grids verified,
 /// completions).
-async fn audit(db: &Path, acked: &[Acked]) -> (usize, usize) {
-    let store = Store::open(db).await.unwrap();
+async fn audit(db: &TestDb, acked: &[Acked]) -> (usize, usize) {
+    let store = db.open().await;
     assert_eq!(store.integrity_check().await.unwrap(), ["ok"], "PRAGMA integrity_check");
     let audit = store.verify_all_grids().await.unwrap();
     assert!(audit.corrupt.is_empty(), "corrupt grids: {:?}", audit.corrupt);
@@ -169,9 +172,7 @@ async fn audit(db: &Path, acked: &[Acked]) -> (usize, usize) {
         completions += done.len();
     }
     // Nothing else completed either (no row for a job outside the list, no second row anywhere).
-    let all: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM completions").fetch_one(store.pool()).await.unwrap();
-    let distinct: i64 =
-        sqlx::query_scalar("SELECT COUNT(DISTINCT job_id) FROM completions").fetch_one(store.pool()).await.unwrap();
+    let (all, distinct) = store.completion_counts().await.unwrap();
     assert_eq!(all, distinct, "a job completed twice");
     store.close().await;
     (audit.verified, completions)
@@ -211,13 +212,11 @@ fn is_storing(stage: &str) -> bool {
     stage == jobs::STAGE_STORING || stage == jobs::STAGE_ENCODING
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once() {
+async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once(db: TestDb) {
     let seed = seed();
     println!("crash test seed {seed} (HYCBF_CRASH_SEED={seed} replays the schedule)");
     let mut rng = SplitMix64::new(seed);
     let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("crash.db");
     let log = dir.path().join("server.log");
     let c = client();
     let workers = ["--workers", "2"];
@@ -330,13 +329,11 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once() {
     );
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn sigkill_during_posts_loses_no_acknowledged_job() {
+async fn sigkill_during_posts_loses_no_acknowledged_job(db: TestDb) {
     let base = seed();
     println!("POST crash test seed {base} (HYCBF_CRASH_SEED={base} replays it)");
     let mut rng = SplitMix64::new(base ^ 0x5eed);
     let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("posts.db");
     let log = dir.path().join("server.log");
     let c = client();
     let mut srv = start(&db, &log, &["--workers", "1"]).await;
@@ -392,14 +389,14 @@ async fn sigkill_during_posts_loses_no_acknowledged_job() {
     wait_all_succeeded(&c, &srv, &acked, Duration::from_secs(120), &log).await;
     stop(srv);
     // Unacknowledged POSTs may or may not have been stored; whatever was stored is whole.
-    let store = Store::open(&db).await.unwrap();
+    let store = db.open().await;
     let (_, stored) = store.list_automata(10_000, 0).await.unwrap();
-    let orphans: i64 = sqlx::query_scalar(
+    let orphans = scalar(
+        &store,
         "SELECT COUNT(*) FROM automata a LEFT JOIN jobs j ON j.automaton_id = a.id WHERE j.id IS NULL",
+        &[],
     )
-    .fetch_one(store.pool())
-    .await
-    .unwrap();
+    .await;
     assert_eq!(orphans, 0, "every stored spec has its job");
     store.close().await;
     let (verified, completions) = audit(&db, &acked).await;
@@ -411,25 +408,54 @@ async fn sigkill_during_posts_loses_no_acknowledged_job() {
     );
 }
 
-/// A second connection to `db` that holds SQLite's write lock (`BEGIN IMMEDIATE`) until the
-/// caller commits or rolls back on it.
-async fn write_locked(db: &Path) -> sqlx::sqlite::SqliteConnection {
+/// A second connection that holds the write lock of the store until the caller ends it: SQLite's
+/// (`BEGIN IMMEDIATE`), or on PostgreSQL an EXCLUSIVE lock of the jobs table (readers pass,
+/// writers wait, as on SQLite).
+enum Locker {
+    Sqlite(sqlx::sqlite::SqliteConnection),
+    Postgres(sqlx::postgres::PgConnection),
+}
+
+async fn write_locked(db: &TestDb) -> Locker {
     use sqlx::Connection;
-    let mut locker =
-        sqlx::sqlite::SqliteConnection::connect_with(&sqlx::sqlite::SqliteConnectOptions::new().filename(db))
-            .await
-            .unwrap();
-    sqlx::query("BEGIN IMMEDIATE").execute(&mut locker).await.unwrap();
-    locker
+    match db.location() {
+        StoreLocation::Sqlite(path) => {
+            let mut locker =
+                sqlx::sqlite::SqliteConnection::connect_with(&sqlx::sqlite::SqliteConnectOptions::new().filename(path))
+                    .await
+                    .unwrap();
+            sqlx::query("BEGIN IMMEDIATE").execute(&mut locker).await.unwrap();
+            Locker::Sqlite(locker)
+        }
+        StoreLocation::Postgres(url) => {
+            let mut locker = sqlx::postgres::PgConnection::connect(url).await.unwrap();
+            sqlx::query("BEGIN").execute(&mut locker).await.unwrap();
+            sqlx::query("LOCK TABLE jobs IN EXCLUSIVE MODE").execute(&mut locker).await.unwrap();
+            Locker::Postgres(locker)
+        }
+    }
+}
+
+impl Locker {
+    /// Ends the locking transaction with `sql` (`COMMIT` or `ROLLBACK`) and closes the connection.
+    async fn end(self, sql: &str) {
+        use sqlx::Connection;
+        match self {
+            Locker::Sqlite(mut c) => {
+                sqlx::query(sql).execute(&mut c).await.unwrap();
+                c.close().await.unwrap();
+            }
+            Locker::Postgres(mut c) => {
+                sqlx::query(sql).execute(&mut c).await.unwrap();
+                c.close().await.unwrap();
+            }
+        }
+    }
 }
 
 /// A second connection holds the write lock (BEGIN IMMEDIATE) far longer than the busy timeout
 /// while a job finishes: the result write waits with back-off and succeeds once it is released.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_write_lock_held_past_the_busy_timeout_delays_a_job_but_does_not_fail_it() {
-    use sqlx::Connection;
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("busy.db");
+async fn a_write_lock_held_past_the_busy_timeout_delays_a_job_but_does_not_fail_it(db: TestDb) {
     let spec = serde_json::to_vec(&acc("busy", [12, 15, 15], 3.0)).unwrap();
     let aut = Automaton::from_json(&spec).unwrap();
     let hold = Duration::from_millis(1500);
@@ -443,28 +469,27 @@ async fn a_write_lock_held_past_the_busy_timeout_delays_a_job_but_does_not_fail_
 
     // Without retries the lock makes the result write fail: the lock is real.
     {
-        let store = Store::open_with(&db, opts(0)).await.unwrap();
+        let store = Store::open_with(db.location(), opts(0)).await.unwrap();
         let job = store.submit(&aut.doc).await.unwrap().job().clone();
         let claimed = store.claim_job(&job.id).await.unwrap().unwrap();
-        let mut locker = write_locked(&db).await;
+        let locker = write_locked(&db).await;
         let synth = jobs::default_synthesizer();
         let r =
             jobs::execute(&store, &claimed, CancelToken::new(), &synth, None, Duration::from_millis(50), None).await;
         assert!(matches!(r, Err(StoreError::Busy { .. })), "{r:?}");
         let msg = r.unwrap_err().to_string();
         assert!(msg.contains("stayed locked by another connection while writing the result of job"), "{msg}");
-        sqlx::query("ROLLBACK").execute(&mut locker).await.unwrap();
-        locker.close().await.unwrap();
+        locker.end("ROLLBACK").await;
         assert_eq!(store.job(&job.id).await.unwrap().unwrap().status, JobStatus::Running, "nothing was written");
         assert!(store.grid_list(&job.automaton_id).await.unwrap().is_empty());
         store.delete_automaton(&job.automaton_id).await.unwrap();
         store.close().await;
     }
 
-    let store = Store::open_with(&db, opts(8)).await.unwrap();
+    let store = Store::open_with(db.location(), opts(8)).await.unwrap();
     let job = store.submit(&aut.doc).await.unwrap().job().clone();
     let claimed = store.claim_job(&job.id).await.unwrap().unwrap();
-    let mut locker = write_locked(&db).await;
+    let locker = write_locked(&db).await;
     let locked = Instant::now();
     let run = {
         let store = store.clone();
@@ -477,7 +502,7 @@ async fn a_write_lock_held_past_the_busy_timeout_delays_a_job_but_does_not_fail_
     assert!(!run.is_finished(), "the job cannot finish while the lock is held");
     assert!(store.busy_retries() > 0, "the result write met the lock and retried");
     assert_eq!(store.job(&job.id).await.unwrap().unwrap().status, JobStatus::Running);
-    sqlx::query("COMMIT").execute(&mut locker).await.unwrap();
+    locker.end("COMMIT").await;
     let held = locked.elapsed();
     let outcome = run.await.unwrap().unwrap();
     assert_eq!(outcome, JobOutcome::Succeeded);
@@ -495,13 +520,10 @@ async fn a_write_lock_held_past_the_busy_timeout_delays_a_job_but_does_not_fail_
 
 /// A stale worker (its job reaped and claimed again) cannot write its result: the write is fenced
 /// on the claim's attempt, and only the live claim completes the job.
-#[tokio::test]
-async fn a_reaped_workers_result_is_refused() {
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("fence.db");
+async fn a_reaped_workers_result_is_refused(db: TestDb) {
     let spec = serde_json::to_vec(&acc("fence", [8, 11, 11], 3.0)).unwrap();
     let aut = Automaton::from_json(&spec).unwrap();
-    let store = Store::open(&db).await.unwrap();
+    let store = db.open().await;
     let job = store.submit(&aut.doc).await.unwrap().job().clone();
     let stale = store.claim_job(&job.id).await.unwrap().unwrap();
     let synth = jobs::default_synthesizer();
@@ -530,7 +552,7 @@ async fn a_reaped_workers_result_is_refused() {
 /// `small_fits`: a small result still fits in what is left after the failed write (true under the
 /// page cap; on a full file system the failed write's WAL frames took the space).
 async fn full_database_scenario(
-    db: &Path,
+    db: &TestDb,
     log: &Path,
     capped: Vec<String>,
     small_fits: bool,
@@ -576,7 +598,7 @@ async fn full_database_scenario(
         .to_string();
     assert_eq!(download_and_verify(&c, &srv, &first).await, 10);
     {
-        let store = Store::open(db).await.unwrap();
+        let store = db.open().await;
         assert_eq!(store.integrity_check().await.unwrap(), ["ok"]);
         assert!(store.grid_list(&b.id).await.unwrap().is_empty(), "the failed write rolled back");
         assert!(store.completions(&b.job_id).await.unwrap().is_empty());
@@ -636,13 +658,13 @@ async fn full_database_scenario(
 }
 
 /// Stores a first automaton with no cap, and returns the database size and that result's bytes.
-async fn first_automaton(db: &Path, log: &Path) -> (u64, u64) {
+async fn first_automaton(db: &TestDb, log: &Path) -> (u64, u64) {
     let c = client();
     let srv = start(db, log, &[]).await;
     let a = submit(&c, &srv, &acc("full-first", [31, 41, 41], 5.0)).await;
     wait_all_succeeded(&c, &srv, std::slice::from_ref(&a), Duration::from_secs(120), log).await;
     stop(srv);
-    let store = Store::open(db).await.unwrap();
+    let store = db.open().await;
     let size = store.size_bytes().await.unwrap();
     let grids: u64 = store.grid_list(&a.id).await.unwrap().iter().map(|g| g.stored_bytes as u64).sum();
     store.close().await;
@@ -650,11 +672,10 @@ async fn first_automaton(db: &Path, log: &Path) -> (u64, u64) {
 }
 
 /// `--max-db-mb` caps the file (PRAGMA max_page_count): a result that does not fit is a real
-/// SQLITE_FULL, which fails the job with `storage_full` and rolls back.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_full_database_fails_the_job_cleanly_and_keeps_the_store_intact() {
+/// SQLITE_FULL, which fails the job with `storage_full` and rolls back. On PostgreSQL the store
+/// checks the database's size inside the write's transaction, with the same outcome.
+async fn a_full_database_fails_the_job_cleanly_and_keeps_the_store_intact(db: TestDb) {
     let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("full.db");
     let log = dir.path().join("server.log");
     let (size, grids) = first_automaton(&db, &log).await;
     // Room for the spec and the job, and for half of a result like the first one.
@@ -684,7 +705,7 @@ async fn a_full_tmpfs_fails_the_job_cleanly_and_keeps_the_store_intact() {
     }
     mount("size=64m");
     let _guard = Unmount(mnt.clone());
-    let db = mnt.join("full.db");
+    let db = TestDb::sqlite_at(mnt.join("full.db"));
     let (size, grids) = first_automaton(&db, &log).await;
     // Shrink the file system to what is used plus half of a result: the next result cannot fit.
     let used: u64 = std::fs::read_dir(&mnt).unwrap().map(|e| e.unwrap().metadata().unwrap().len()).sum();
@@ -701,13 +722,11 @@ async fn a_full_tmpfs_fails_the_job_cleanly_and_keeps_the_store_intact() {
 
 /// A POST that cannot be stored for lack of room answers 507 `storage_full`, and the server keeps
 /// serving what it has.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_post_to_a_full_database_answers_507() {
+async fn a_post_to_a_full_database_answers_507(db: TestDb) {
     let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("post-full.db");
     let log = dir.path().join("server.log");
     let size = {
-        let store = Store::open(&db).await.unwrap();
+        let store = db.open().await;
         let s = store.size_bytes().await.unwrap();
         store.close().await;
         s
@@ -738,8 +757,17 @@ async fn a_post_to_a_full_database_answers_507() {
     }
     assert_eq!(get_json(&c, &srv.url("/healthz")).await.1["status"], "ok");
     stop(srv);
-    let store = Store::open(&db).await.unwrap();
+    let store = db.open().await;
     assert_eq!(store.integrity_check().await.unwrap(), ["ok"]);
     assert!(store.verify_all_grids().await.unwrap().corrupt.is_empty());
     store.close().await;
 }
+
+hycbf_testkit::store_tests!(
+    sigkill_at_random_moments_loses_nothing_and_completes_each_job_once,
+    sigkill_during_posts_loses_no_acknowledged_job,
+    a_write_lock_held_past_the_busy_timeout_delays_a_job_but_does_not_fail_it,
+    a_reaped_workers_result_is_refused,
+    a_full_database_fails_the_job_cleanly_and_keeps_the_store_intact,
+    a_post_to_a_full_database_answers_507,
+);

@@ -27,6 +27,11 @@ impl TestDb {
         TestDb { location, _dir: Some(dir), dropped: None }
     }
 
+    /// A SQLite file at `path` (kept by the caller).
+    pub fn sqlite_at(path: impl Into<std::path::PathBuf>) -> TestDb {
+        TestDb { location: StoreLocation::Sqlite(path.into()), _dir: None, dropped: None }
+    }
+
     /// A fresh PostgreSQL database, or `None` (said loudly on standard error) when there is no
     /// PostgreSQL; under `HYCBF_REQUIRE_PG=1` the test fails instead.
     pub async fn postgres(test: &str) -> Option<TestDb> {
