@@ -29,8 +29,14 @@ pub struct ServerProcess {
 /// The tests' `hycbf serve`: `bin --db DB serve ARGS` with every HYCBF_ variable of the test's own
 /// environment removed and `envs` set.
 fn test_serve(bin: &Path, args: &[&str], envs: &[(&str, &str)]) -> Serve {
-    let mut serve = Serve::new(bin).clear_hycbf_env().args(["--workers", "1", "--solver-threads", "2"]);
-    serve = serve.args(["--solver-priority", "normal"]).args(args);
+    let mut serve = Serve::new(bin).clear_hycbf_env();
+    // The tests' defaults, unless the caller gives the flag itself (clap refuses a flag twice).
+    for (flag, value) in [("--workers", "1"), ("--solver-threads", "2"), ("--solver-priority", "normal")] {
+        if !args.contains(&flag) {
+            serve = serve.args([flag, value]);
+        }
+    }
+    serve = serve.args(args);
     for (k, v) in envs {
         serve = serve.env(k, v);
     }
