@@ -8,6 +8,8 @@
 # finish, and stops the server with SIGTERM. Prints "api.sh: N passed, M failed"; exits non-zero
 # on any failure.
 #
+# The store is a temporary SQLite file, or $HYCBF_API_DB when set (a URL of an empty PostgreSQL
+# database, as .ci/run gives it: the script runs the same against both stores).
 # The binary is $HYCBF_BIN, else the dev-profile target/debug/hycbf (built here if out of date).
 # With the dev profile the ACC example takes about 3 s and the script's longer jobs (a finer copy
 # of it) about 10 s; the whole script takes 15-30 s. HYCBF_BIN=target/release/hycbf works too.
@@ -27,7 +29,7 @@ for tool in curl jq; do
 done
 
 WORK=$(mktemp -d "${TMPDIR:-/tmp}/hycbf-api.XXXXXX")
-DB=$WORK/hycbf.db
+DB=${HYCBF_API_DB:-$WORK/hycbf.db}
 PID=
 BASE=
 SERVERS=0
@@ -108,7 +110,7 @@ KILL=$(variant acc-kill)
 
 echo "api.sh: binary $BIN"
 start_server
-echo "api.sh: server at $BASE (database $DB)"
+echo "api.sh: server at $BASE (database $(printf %s "$DB" | sed -E 's#(://[^:/@]+):[^@]*@#\1:***@#'))"
 
 check "GET /healthz is 200" test "$(req GET /healthz)" = 200
 
