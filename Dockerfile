@@ -3,8 +3,9 @@
 #   docker build -t hycbf .
 #   docker run --rm -p 8080:8080 -v hycbf-data:/data hycbf
 #
-# The database lives on the /data volume (HYCBF_DB); every `hycbf serve` flag can be set with its
-# environment variable (HYCBF_WORKERS, HYCBF_FILTER_CACHE_MB, HYCBF_MAX_BODY_BYTES, ...).
+# The database lives on the /data volume (HYCBF_DB), or HYCBF_DB is a postgres:// URL shared with
+# other processes (compose.yaml); every `hycbf serve` flag can be set with its environment
+# variable (HYCBF_WORKERS, HYCBF_FILTER_CACHE_MB, HYCBF_MAX_BODY_BYTES, ...).
 
 FROM rust:1.95-slim-bookworm AS build
 WORKDIR /src

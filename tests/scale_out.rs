@@ -148,6 +148,27 @@ async fn replicas_see_results_and_deletions_within_two_seconds(db: TestDb) {
         assert_eq!(metric(&m, "hycbf_filter_cache_entries"), 0.0, "{m}");
         assert!(metric(&m, "hycbf_store_changes_total{kind=\"deleted\"}") >= 1.0, "{m}");
     }
+    // A cancel request made on a replica stops the job where it runs, on the worker.
+    let (st, _, sub) =
+        r1.call(Method::POST, "/v1/automata", None, Some(&acc("scale-out-long", [61, 81, 81], 20.0))).await;
+    assert_eq!(st, 202, "{sub}");
+    let long = sub["job_id"].as_str().unwrap().to_string();
+    within(Duration::from_secs(60), "the worker starts the long job", || async {
+        worker.call(Method::GET, &format!("/v1/jobs/{long}"), None, None).await.2["status"] == "running"
+    })
+    .await;
+    let asked = Instant::now();
+    let (st, _, j) = r1.call(Method::DELETE, &format!("/v1/jobs/{long}"), None, None).await;
+    assert_eq!((st, j["status"].as_str()), (200, Some("cancelled")), "{j}");
+    println!(
+        "scale-out ({}): a job cancelled on a replica stopped on the worker in {} ms",
+        db.kind().as_str(),
+        asked.elapsed().as_millis()
+    );
+    within(Duration::from_secs(2), "the worker's solver stops", || async {
+        worker.call(Method::GET, "/healthz", None, None).await.2["jobs_running_here"] == 0
+    })
+    .await;
     if db.kind() == hycbf::store::StoreKind::Postgres {
         let m = metrics(&r1).await;
         assert_eq!(metric(&m, "hycbf_store_listening"), 1.0, "replicas LISTEN on PostgreSQL: {m}");

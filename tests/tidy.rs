@@ -39,7 +39,11 @@ fn no_file_points_outside_the_repository() {
     let dirs = ["src", "crates", "tests", "benches", "examples", "bench", "docs", "api", "assets", "fuzz", ".ci"];
     let exts = [".rs", ".md", ".py", ".sh", ".json", ".js", ".toml", ".yaml", ".html", ".css", "run"];
     let mut all = files(&dirs, &exts);
-    all.extend(["README.md", "ARCHITECTURE.md", "Cargo.toml", "Dockerfile"].iter().map(|f| Path::new(ROOT).join(f)));
+    all.extend(
+        ["README.md", "ARCHITECTURE.md", "Cargo.toml", "Dockerfile", "compose.yaml"]
+            .iter()
+            .map(|f| Path::new(ROOT).join(f)),
+    );
     for f in all {
         let Ok(text) = std::fs::read_to_string(&f) else { continue };
         for (i, line) in text.lines().enumerate() {

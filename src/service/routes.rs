@@ -97,7 +97,7 @@ pub async fn post_automaton(State(app): State<AppState>, body: JsonBody) -> Resu
     // refused spec is not stored, so nothing acknowledged is ever dropped.
     let limit = app.config.max_queued_jobs;
     let submission = match app.store.submit_within(&doc, Some(limit)).await? {
-        Admission::Accepted(s) => s,
+        Admission::Accepted(s) => *s,
         Admission::QueueFull { queued, limit } => {
             tracing::info!(queued, limit, automaton_id = %id, "spec refused: the job queue is full");
             return Err(ApiError::TooManyJobs { limit, retry_after: QUEUE_RETRY_AFTER_SECS });

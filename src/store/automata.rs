@@ -56,7 +56,7 @@ impl Submission {
 /// What `submit_within` did.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Admission {
-    Accepted(Submission),
+    Accepted(Box<Submission>),
     /// The spec would have added a job to a queue that holds `queued` jobs, `limit` or more:
     /// nothing was stored.
     QueueFull {
@@ -79,7 +79,7 @@ impl Store {
     /// again (same id, error cleared), since re-submitting is how a user asks for another try.
     pub async fn submit(&self, doc: &SpecDoc) -> Result<Submission, StoreError> {
         match self.submit_within(doc, None).await? {
-            Admission::Accepted(s) => Ok(s),
+            Admission::Accepted(s) => Ok(*s),
             Admission::QueueFull { .. } => unreachable!("a submission without a limit is never refused"),
         }
     }
@@ -172,7 +172,7 @@ impl Store {
                 record_change!(tx, d, &id, ChangeKind::Submitted);
             }
             tx.commit().await?;
-            Ok(Admission::Accepted(outcome))
+            Ok(Admission::Accepted(Box::new(outcome)))
         })
     }
 
