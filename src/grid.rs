@@ -148,6 +148,46 @@ impl Grid {
             && self.axes.iter().zip(x).all(|(a, &v)| v.is_finite() && (a.periodic || (v >= a.lo && v <= a.hi)))
     }
 
+    /// The multilinear interpolation of `values` (one per node) at `x`, as the filter's grid CBFs
+    /// interpolate (periodic axes wrap); `None` when `x` lies outside the box, is not finite, or has
+    /// the wrong length.
+    pub fn interpolate(&self, values: &[f32], x: &[f64]) -> Option<f64> {
+        let n = self.ndim();
+        if values.len() != self.len || !self.contains(x) {
+            return None;
+        }
+        let mut origin = 0usize;
+        let mut frac = [0f64; MAX_AXES];
+        let mut step = [0usize; MAX_AXES];
+        for (i, (a, &v)) in self.axes.iter().zip(x).enumerate() {
+            let s = self.strides[i];
+            let t = if a.periodic { (v - a.lo).rem_euclid(a.hi - a.lo) } else { v - a.lo } / a.spacing();
+            let last = if a.periodic { a.points - 1 } else { a.points - 2 };
+            let k = (t.floor().max(0.0) as usize).min(last);
+            frac[i] = (t - k as f64).clamp(0.0, 1.0);
+            origin += k * s;
+            // The upper neighbour, wrapping to node 0 on a periodic axis.
+            step[i] = if a.periodic && k + 1 == a.points { 0usize.wrapping_sub(k * s) } else { s };
+        }
+        let mut value = 0f64;
+        for corner in 0..(1usize << n) {
+            let mut w = 1f64;
+            let mut node = origin;
+            for i in 0..n {
+                if corner & (1 << i) != 0 {
+                    w *= frac[i];
+                    node = node.wrapping_add(step[i]);
+                } else {
+                    w *= 1.0 - frac[i];
+                }
+            }
+            if w != 0.0 {
+                value += w * values[node] as f64;
+            }
+        }
+        Some(value)
+    }
+
     /// Evaluates `f` at every node, in parallel, into a new value array. `f` receives the node's
     /// coordinates; its result is stored as `f32`.
     pub fn sample<F>(&self, f: F) -> Vec<f32>
@@ -281,6 +321,32 @@ mod tests {
             g.point(flat, &mut x);
             assert_eq!(v[flat], (x[0] * 1000.0 + x[1] * 10.0 + x[2]) as f32);
         }
+    }
+
+    #[test]
+    fn interpolation_is_exact_on_multilinear_functions_and_wraps_periodic_axes() {
+        let g = grid3();
+        // Affine in the two open axes: reproduced exactly between nodes.
+        let v = g.sample(|x| 0.5 * x[0] - 2.0 * x[1] + 3.0);
+        for x in [[0.3, 11.1, 0.2], [-20.0, 10.0, 0.0], [120.0, 40.0, 1.0], [57.7, 23.45, -3.0]] {
+            let want = 0.5 * x[0] - 2.0 * x[1] + 3.0;
+            let got = g.interpolate(&v, &x).unwrap();
+            assert!((got - want).abs() < 1e-3 * want.abs().max(1.0), "{x:?}: {got} vs {want}");
+        }
+        // At a node, the node's value; across the periodic seam, between the last node and node 0.
+        let w = g.sample(|x| x[2]);
+        let mut x = [0.0; 3];
+        g.point(3, &mut x);
+        assert_eq!(g.interpolate(&w, &x).unwrap(), w[3] as f64);
+        let a = g.axis(2);
+        let seam = a.coord(7) + 0.5 * a.spacing();
+        let mid = (w[7] as f64 + w[0] as f64) / 2.0;
+        assert!((g.interpolate(&w, &[0.0, 20.0, seam]).unwrap() - mid).abs() < 1e-6);
+        assert!((g.interpolate(&w, &[0.0, 20.0, seam + 2.0 * std::f64::consts::PI]).unwrap() - mid).abs() < 1e-6);
+        assert_eq!(g.interpolate(&v, &[121.0, 20.0, 0.0]), None);
+        assert_eq!(g.interpolate(&v, &[0.0, f64::NAN, 0.0]), None);
+        assert_eq!(g.interpolate(&v, &[0.0, 20.0]), None);
+        assert_eq!(g.interpolate(&v[1..], &[0.0, 20.0, 0.0]), None);
     }
 
     #[test]

@@ -30,6 +30,7 @@
 pub mod app;
 pub mod barrier;
 pub mod cli;
+pub mod comparison;
 pub mod demo;
 pub mod error_code;
 pub mod examples;
@@ -39,6 +40,7 @@ pub mod filter;
 pub mod grid;
 pub mod human;
 pub mod jobs;
+pub mod json_errors;
 pub mod levelset;
 pub mod montecarlo;
 pub mod plot;
@@ -47,6 +49,7 @@ pub mod sets;
 pub mod simulate;
 pub mod spec;
 pub mod store;
+pub mod suggest;
 pub mod synthesis;
 pub mod wire;
 

@@ -12,6 +12,7 @@ use crate::expr::{Expr, Scope};
 use crate::filter::qp::QpStatus;
 use crate::filter::{CbfChoice, FilterError, FilterOutput, Query, SafetyFilter};
 use crate::simulate::{Controller, Simulation, SimulationError, Trajectory};
+use crate::spec::Automaton;
 
 /// A request error: a machine-readable code, a message for a person, and where (JSON pointer).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -58,7 +59,7 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, WireError> {
             serde_json::error::Category::Syntax | serde_json::error::Category::Eof => ErrorCode::MalformedJson,
             _ => ErrorCode::InvalidRequest,
         };
-        WireError::new(code, inner.to_string(), Some(path))
+        WireError::new(code, crate::json_errors::describe(&inner), Some(path))
     })?;
     de.end().map_err(|e| WireError::new(ErrorCode::MalformedJson, e.to_string(), Some("/".into())))?;
     Ok(value)
@@ -148,12 +149,45 @@ fn status_name(s: QpStatus) -> &'static str {
     }
 }
 
-/// Maps a filter error to a wire error whose path lies under `prefix` (`""` or `/queries/3`).
-pub fn filter_error(e: &FilterError, prefix: &str) -> WireError {
+/// "there is no mode named `Ice`: did you mean `ice`? The modes are `dry`, `ice`".
+pub fn unknown_mode_message(aut: &Automaton, name: &str) -> String {
+    let modes: Vec<&str> = aut.modes.iter().map(|m| m.name.as_str()).collect();
+    crate::suggest::unknown(&format!("there is no mode named `{}`", clip_name(name)), name, &modes, "the modes are")
+}
+
+/// "there is no transition from `dry` to `snow`; from `dry` the automaton switches to `ice`".
+fn unknown_next_message(aut: &Automaton, from: &str, to: &str) -> String {
+    let said = format!("there is no transition from `{from}` to `{}`", clip_name(to));
+    let targets: Vec<&str> = match aut.mode_index(from) {
+        Some(q) => aut.transitions.iter().filter(|t| t.from == q).map(|t| aut.modes[t.to].name.as_str()).collect(),
+        None => Vec::new(),
+    };
+    if targets.is_empty() {
+        return format!("{said}: `{from}` has no transition, so `next` can only be left out");
+    }
+    crate::suggest::unknown(&said, to, &targets, &format!("from `{from}` the automaton switches to"))
+}
+
+/// A name quoted in a message, cut short if it is long (a message must not echo a megabyte).
+fn clip_name(name: &str) -> String {
+    if name.chars().count() > 64 {
+        format!("{}...", name.chars().take(61).collect::<String>())
+    } else {
+        name.to_string()
+    }
+}
+
+/// Maps a filter error to a wire error whose path lies under `prefix` (`""` or `/queries/3`); an
+/// unknown mode's message names the modes of `aut` (and the nearest one).
+pub fn filter_error(e: &FilterError, aut: &Automaton, prefix: &str) -> WireError {
     let at = |p: &str| Some(format!("{prefix}{p}"));
     match e {
-        FilterError::UnknownMode(_) => WireError::new(ErrorCode::UnknownMode, e.to_string(), at("/mode")),
-        FilterError::UnknownNext { .. } => WireError::new(ErrorCode::UnknownMode, e.to_string(), at("/next")),
+        FilterError::UnknownMode(name) => {
+            WireError::new(ErrorCode::UnknownMode, unknown_mode_message(aut, name), at("/mode"))
+        }
+        FilterError::UnknownNext { from, to } => {
+            WireError::new(ErrorCode::UnknownMode, unknown_next_message(aut, from, to), at("/next"))
+        }
         FilterError::Dimension { what, .. } => {
             WireError::new(ErrorCode::WrongDimension, e.to_string(), at(&format!("/{what}")))
         }
@@ -178,7 +212,8 @@ pub fn filter_one(
     out: &mut FilterOutput,
     prefix: &str,
 ) -> Result<FilterResponse, WireError> {
-    let (mode, next) = filter.resolve(&req.mode, req.next.as_deref()).map_err(|e| filter_error(&e, prefix))?;
+    let aut = filter.automaton();
+    let (mode, next) = filter.resolve(&req.mode, req.next.as_deref()).map_err(|e| filter_error(&e, aut, prefix))?;
     // The grid's box is the automaton's domain (docs/contract.md): a state outside it is refused
     // whichever CBF the query picks, analytic ones included. States of the wrong length or with
     // non-finite components get the filter's own errors below.
@@ -213,7 +248,7 @@ pub fn filter_one(
                 }),
             )
         }
-        other => filter_error(&other, prefix),
+        other => filter_error(&other, aut, prefix),
     })?;
     let m = filter.automaton().controls.len();
     Ok(FilterResponse {
@@ -244,7 +279,11 @@ pub fn filter_batch(filter: &SafetyFilter, batch: &BatchRequest, limit: usize) -
     if batch.queries.len() > limit {
         return Err(WireError::new(
             ErrorCode::BatchTooLarge,
-            format!("a batch may hold at most {limit} queries, this one has {}", batch.queries.len()),
+            format!(
+                "a batch may hold at most {limit} queries, this one has {}: split it into batches of at most {limit} \
+                 (answers come back in order, so results concatenate), or start the server with a larger --max-batch",
+                batch.queries.len()
+            ),
             Some("/queries".into()),
         ));
     }
@@ -329,15 +368,17 @@ pub struct SimulateResponse {
 pub fn compile_simulation(filter: &SafetyFilter, req: &SimulateRequest) -> Result<Simulation, WireError> {
     let aut = filter.automaton();
     let mode = aut.mode_index(&req.mode).ok_or_else(|| {
-        WireError::new(ErrorCode::UnknownMode, format!("there is no mode named `{}`", req.mode), Some("/mode".into()))
+        WireError::new(ErrorCode::UnknownMode, unknown_mode_message(aut, &req.mode), Some("/mode".into()))
     })?;
     let vars: Vec<&str> = aut.states.iter().map(String::as_str).collect();
     let params: Vec<(&str, f64)> = aut.params.iter().map(|(k, v)| (k.as_str(), *v)).collect();
     let scope = Scope { vars: &vars, params: &params };
     let limits = crate::expr::Limits::default();
     let compile = |src: &str, path: String| {
-        Expr::compile(src, &scope, &limits)
-            .map_err(|e| WireError::new(ErrorCode::InvalidExpression, format!("in `{src}`: {e}"), Some(path)))
+        Expr::compile(src, &scope, &limits).map_err(|e| {
+            let near = e.suggestion(&scope);
+            WireError::new(ErrorCode::InvalidExpression, format!("in `{src}`: {e}{near}"), Some(path))
+        })
     };
     let nominal = req
         .nominal
@@ -383,7 +424,7 @@ pub fn simulate(filter: &SafetyFilter, req: &SimulateRequest) -> Result<Simulate
         SimulationError::Filter(FilterError::NoGlobalCbf) => {
             WireError::new(ErrorCode::NoGlobalCbf, "this automaton has no global_cbf", Some("/controller".into()))
         }
-        SimulationError::Filter(f) => filter_error(&f, ""),
+        SimulationError::Filter(f) => filter_error(&f, filter.automaton(), ""),
     })?;
     Ok(trajectory_doc(filter, req.controller, &traj))
 }

@@ -14,6 +14,14 @@ use crate::synthesis::GridKey;
 use super::views::{automaton_doc, AutomatonDoc};
 use super::AppError;
 
+/// `UnknownAutomaton` for `id`, with what the id is instead (a job's id, or not an id at all).
+pub async fn unknown_automaton(store: &Store, id: &str) -> AppError {
+    match super::ids::automaton_hint(store, id).await {
+        Ok(hint) => AppError::UnknownAutomaton { id: id.into(), hint },
+        Err(e) => AppError::Store(e),
+    }
+}
+
 /// Ok when the synthesis of automaton `id` has succeeded; `UnknownAutomaton` when there is no such
 /// automaton, `NotReady` (with the job's status and error) otherwise.
 pub async fn require_succeeded(store: &Store, id: &str) -> Result<(), AppError> {
@@ -21,7 +29,7 @@ pub async fn require_succeeded(store: &Store, id: &str) -> Result<(), AppError> 
         Some(j) if j.status == JobStatus::Succeeded => Ok(()),
         Some(j) => Err(AppError::NotReady { id: id.into(), status: Some(j.status), error: j.error }),
         None => match store.automaton(id).await? {
-            None => Err(AppError::UnknownAutomaton { id: id.into() }),
+            None => Err(unknown_automaton(store, id).await),
             Some(_) => Err(AppError::NotReady { id: id.into(), status: None, error: None }),
         },
     }
@@ -36,7 +44,9 @@ pub fn compile_stored_spec(id: &str, spec: &str) -> Result<Automaton, StoreError
 
 /// The automaton `id` as validated and compiled from its stored spec (compiled off the runtime).
 pub async fn stored_automaton(store: &Store, id: &str) -> Result<Automaton, AppError> {
-    let record = store.automaton(id).await?.ok_or_else(|| AppError::UnknownAutomaton { id: id.into() })?;
+    let Some(record) = store.automaton(id).await? else {
+        return Err(unknown_automaton(store, id).await);
+    };
     let owned = id.to_string();
     tokio::task::spawn_blocking(move || compile_stored_spec(&owned, &record.spec))
         .await

@@ -69,6 +69,22 @@ pub struct SubmitDoc {
     pub existing: bool,
 }
 
+/// `GET /v1/automata/{id}/modes/{mode}/values?state=...`: the mode's grids interpolated at a
+/// state (multilinear, as the filter interpolates); `>= 0` is inside the set.
+#[derive(Debug, Clone, Serialize)]
+pub struct ValuesDoc {
+    pub mode: String,
+    pub state: Vec<f64>,
+    /// The spec's CBF `h_q`: inside `C_q` when `>= 0`.
+    pub initial: f64,
+    /// The local CBF (refined against the constraint when `refine_cbf` is set).
+    pub local: f64,
+    /// The switch-aware CBF: inside the certified set `C*_q` when `>= 0`.
+    pub safe: f64,
+    /// `safe >= 0`.
+    pub in_safe_set: bool,
+}
+
 /// `GET /v1/automata/{id}`.
 #[derive(Debug, Clone, Serialize)]
 pub struct AutomatonDoc {

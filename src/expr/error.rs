@@ -5,7 +5,8 @@
 
 use thiserror::Error;
 
-use super::functions::Builtin;
+use super::functions::{Builtin, FUNCTION_NAMES};
+use super::Scope;
 
 /// An expression that could not be compiled: what went wrong, where (a 0-based character offset
 /// into the source) and the token found there (the bare name for `UnknownName`, so that a caller
@@ -46,6 +47,20 @@ pub enum ExprErrorKind {
 impl ExprError {
     pub(crate) fn new(kind: ExprErrorKind, pos: usize, token: impl Into<String>) -> Self {
         ExprError { kind, pos, token: token.into() }
+    }
+
+    /// "; did you mean `v`?" when the unknown name or function is near one of `scope`'s names
+    /// (or of the grammar's functions), else nothing. The message itself stays scope-free.
+    pub fn suggestion(&self, scope: &Scope) -> String {
+        match self.kind {
+            ExprErrorKind::UnknownName if Builtin::lookup(&self.token).is_none() => {
+                let names = scope.vars.iter().copied().chain(scope.params.iter().map(|p| p.0)).chain(["pi"]);
+                let names: Vec<&str> = names.collect();
+                crate::suggest::did_you_mean(&self.token, &names)
+            }
+            ExprErrorKind::UnknownFunction => crate::suggest::did_you_mean(&self.token, &FUNCTION_NAMES),
+            _ => String::new(),
+        }
     }
 
     fn message(&self) -> String {

@@ -43,6 +43,12 @@ pub(crate) enum Builtin {
     Variadic(Func2),
 }
 
+/// The names of every function of the grammar, as `Builtin::lookup` knows them.
+pub(crate) const FUNCTION_NAMES: [&str; 20] = [
+    "sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh", "tanh", "exp", "log", "sqrt", "abs", "floor", "ceil",
+    "sign", "atan2", "pow", "min", "max",
+];
+
 impl Builtin {
     /// The function named `name`, if the grammar has one.
     pub(crate) fn lookup(name: &str) -> Option<Builtin> {

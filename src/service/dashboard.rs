@@ -9,12 +9,12 @@
 
 use std::sync::OnceLock;
 
-use axum::extract::Path;
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use sha2::{Digest, Sha256};
 
 use super::errors::ApiError;
+use super::extract::Path;
 
 /// One embedded file.
 struct Asset {

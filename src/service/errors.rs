@@ -65,9 +65,8 @@ impl From<WireError> for ApiError {
 impl From<AppError> for ApiError {
     fn from(e: AppError) -> Self {
         match e {
-            AppError::UnknownAutomaton { id } | AppError::NoSynthesis { id } => {
-                ApiError::NotFound(format!("there is no automaton {id}"))
-            }
+            AppError::UnknownAutomaton { id, hint } => ApiError::NotFound(format!("there is no automaton {id}{hint}")),
+            AppError::NoSynthesis { id } => ApiError::NotFound(format!("there is no automaton {id}")),
             AppError::NotReady { id, status, error } => ApiError::NotReady { id, status, error },
             AppError::Store(e) => ApiError::Store(e),
             AppError::Internal(m) => ApiError::Internal(m),
@@ -133,7 +132,12 @@ impl ApiError {
             E::Conflict { code, message } => (code, message, None, None),
             E::TooLarge { limit } => (
                 C::PayloadTooLarge,
-                format!("the request body is larger than this server's limit of {limit} bytes"),
+                format!(
+                    "the request body is larger than this server's limit of {limit} bytes ({}): send less (a batch \
+                     can be split into several requests, answered in order), or start the server with a larger \
+                     --max-body-bytes",
+                    crate::human::human_bytes(limit as u128)
+                ),
                 None,
                 None,
             ),

@@ -50,6 +50,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/v1/automata/{id}/grids"),
     ("GET", "/v1/automata/{id}/modes/{mode}/grids"),
     ("GET", "/v1/automata/{id}/modes/{mode}/grids/{kind}"),
+    ("GET", "/v1/automata/{id}/modes/{mode}/values"),
     ("GET", "/v1/automata/{id}/transitions/{from}/{to}/grids"),
     ("GET", "/v1/automata/{id}/transitions/{from}/{to}/grids/{kind}"),
     ("POST", "/v1/automata/{id}/filter"),
@@ -158,6 +159,7 @@ pub fn router(app: AppState) -> Router {
         .route("/v1/automata/{id}/grids", get(r::list_grids))
         .route("/v1/automata/{id}/modes/{mode}/grids", get(r::list_mode_grids))
         .route("/v1/automata/{id}/modes/{mode}/grids/{kind}", get(r::mode_grid))
+        .route("/v1/automata/{id}/modes/{mode}/values", get(r::mode_values))
         .route("/v1/automata/{id}/transitions/{from}/{to}/grids", get(r::list_transition_grids))
         .route("/v1/automata/{id}/transitions/{from}/{to}/grids/{kind}", get(r::transition_grid))
         .route("/v1/automata/{id}/filter", post(r::filter))

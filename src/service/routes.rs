@@ -11,7 +11,7 @@ use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
-use crate::app::{automaton_view, read_spec, require_succeeded, views};
+use crate::app::{automaton_view, ids, read_spec, require_succeeded, unknown_automaton, views};
 use crate::filter::FilterOutput;
 use crate::grid::ValueGrid;
 use crate::jobs::CancelReason;
@@ -171,7 +171,7 @@ pub async fn list_automata(
 pub async fn get_automaton(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     match automaton_view(&app.store, &id).await? {
         Some(doc) => Ok(json(StatusCode::OK, &doc)),
-        None => Err(ApiError::NotFound(format!("there is no automaton {id}"))),
+        None => Err(unknown_automaton(&app.store, &id).await.into()),
     }
 }
 
@@ -183,7 +183,7 @@ pub async fn delete_automaton(State(app): State<AppState>, Path(id): Path<String
         }
     }
     if !app.store.delete_automaton(&id).await? {
-        return Err(ApiError::NotFound(format!("there is no automaton {id}")));
+        return Err(unknown_automaton(&app.store, &id).await.into());
     }
     app.filters.remove(&id);
     tracing::info!(automaton_id = %id, "automaton deleted");
@@ -197,7 +197,15 @@ pub async fn delete_automaton(State(app): State<AppState>, Path(id): Path<String
 pub async fn get_job(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     match app.store.job(&id).await? {
         Some(j) => Ok(json(StatusCode::OK, &views::job_doc(&j))),
-        None => Err(ApiError::NotFound(format!("there is no job {id}"))),
+        None => Err(unknown_job(&app, &id).await),
+    }
+}
+
+/// 404 for a job id that names no job, saying what the id is instead.
+async fn unknown_job(app: &AppState, id: &str) -> ApiError {
+    match ids::job_hint(&app.store, id).await {
+        Ok(hint) => ApiError::NotFound(format!("there is no job {id}{hint}")),
+        Err(e) => e.into(),
     }
 }
 
@@ -206,7 +214,7 @@ const CANCEL_WAIT: Duration = Duration::from_secs(3);
 
 pub async fn delete_job(State(app): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     match app.store.request_cancel(&id).await? {
-        CancelOutcome::NotFound => Err(ApiError::NotFound(format!("there is no job {id}"))),
+        CancelOutcome::NotFound => Err(unknown_job(&app, &id).await),
         CancelOutcome::Finished(JobStatus::Cancelled) | CancelOutcome::Cancelled => {
             let job = app.store.job(&id).await?.ok_or_else(|| ApiError::NotFound(format!("there is no job {id}")))?;
             tracing::info!(job_id = %id, "job cancelled");
@@ -287,10 +295,13 @@ pub async fn mode_grid(
 ) -> Result<Response, ApiError> {
     let name = strip_npy(&kind);
     let Some(kind) = GridKind::parse_mode(name) else {
-        return Err(ApiError::NotFound(format!(
-            "there is no mode grid `{name}`; a mode has {}",
-            GridKind::list(&GridKind::MODE)
-        )));
+        let mut message = unknown_kind("mode", name, &GridKind::MODE);
+        if GridKind::parse_transition(name).is_some() {
+            message.push_str(&format!(
+                "; `{name}` is a transition's grid: GET /v1/automata/{id}/transitions/{mode}/TO/grids/{name}"
+            ));
+        }
+        return Err(ApiError::NotFound(message));
     };
     serve_grid(&app, &id, GridKey::mode(&mode, kind)).await
 }
@@ -301,24 +312,25 @@ pub async fn transition_grid(
 ) -> Result<Response, ApiError> {
     let name = strip_npy(&kind);
     let Some(kind) = GridKind::parse_transition(name) else {
-        return Err(ApiError::NotFound(format!(
-            "there is no transition grid `{name}`; a transition has {}",
-            GridKind::list(&GridKind::TRANSITION)
-        )));
+        let mut message = unknown_kind("transition", name, &GridKind::TRANSITION);
+        if GridKind::parse_mode(name).is_some() {
+            message.push_str(&format!("; `{name}` is a mode's grid: GET /v1/automata/{id}/modes/{from}/grids/{name}"));
+        }
+        return Err(ApiError::NotFound(message));
     };
     serve_grid(&app, &id, GridKey::transition(&from, &to, kind)).await
+}
+
+/// "there is no mode grid `saf`: did you mean `safe`? A mode has `initial`, `local`, `safe`".
+fn unknown_kind(of: &str, name: &str, kinds: &[GridKind]) -> String {
+    let names: Vec<&str> = kinds.iter().map(|k| k.as_str()).collect();
+    crate::suggest::unknown(&format!("there is no {of} grid `{name}`"), name, &names, &format!("a {of} has"))
 }
 
 async fn serve_grid(app: &AppState, id: &str, key: GridKey) -> Result<Response, ApiError> {
     require_succeeded(&app.store, id).await?;
     let Some(encoded) = app.store.grid(id, &key).await? else {
-        let what = match &key.to {
-            None => format!("mode `{}`", key.mode),
-            Some(to) => format!("transition `{}` -> `{to}`", key.mode),
-        };
-        return Err(ApiError::NotFound(format!(
-            "automaton {id} has no {what}; GET /v1/automata/{id}/grids lists its grids"
-        )));
+        return Err(ApiError::NotFound(missing_grid(app, id, &key).await?));
     };
     let owned = id.to_string();
     let checksum = encoded.meta.checksum.clone();
@@ -343,6 +355,106 @@ async fn serve_grid(app: &AppState, id: &str, key: GridKey) -> Result<Response, 
     }
     h.insert(header::CACHE_CONTROL, HeaderValue::from_static("private, max-age=31536000, immutable"));
     Ok(resp)
+}
+
+/// Why automaton `id` has no grid `key`: the mode or transition it names does not exist; the
+/// message names those that do (and the nearest one).
+async fn missing_grid(app: &AppState, id: &str, key: &GridKey) -> Result<String, ApiError> {
+    let metas = app.store.grid_list(id).await?;
+    let (mut modes, mut pairs): (Vec<&str>, Vec<String>) = (Vec::new(), Vec::new());
+    for m in &metas {
+        match &m.key.to {
+            None if !modes.contains(&m.key.mode.as_str()) => modes.push(&m.key.mode),
+            Some(to) if !pairs.contains(&format!("{}/{to}", m.key.mode)) => pairs.push(format!("{}/{to}", m.key.mode)),
+            _ => {}
+        }
+    }
+    let lists = format!("GET /v1/automata/{id}/grids lists its grids");
+    Ok(match &key.to {
+        None => {
+            let said = format!("automaton {id} has no mode `{}`", key.mode);
+            format!("{}; {lists}", crate::suggest::unknown(&said, &key.mode, &modes, "its modes are"))
+        }
+        Some(to) => {
+            let pair = format!("{}/{to}", key.mode);
+            let pairs: Vec<&str> = pairs.iter().map(String::as_str).collect();
+            let said = format!("automaton {id} has no transition `{}` -> `{to}`", key.mode);
+            if pairs.is_empty() {
+                return Ok(format!("{said}: it has no transitions; {lists}"));
+            }
+            let listed = "its transitions (FROM/TO) are";
+            format!("{}; {lists}", crate::suggest::unknown(&said, &pair, &pairs, listed))
+        }
+    })
+}
+
+#[derive(Debug, Deserialize)]
+pub struct ValuesParams {
+    pub state: Option<String>,
+}
+
+/// `GET /v1/automata/{id}/modes/{mode}/values?state=x1,x2,...`: the mode's grids at a state, so a
+/// user (or the dashboard) can see whether a start lies in the certified set before simulating.
+pub async fn mode_values(
+    State(app): State<AppState>,
+    Path((id, mode)): Path<(String, String)>,
+    Query(params): Query<ValuesParams>,
+) -> Result<Response, ApiError> {
+    require_succeeded(&app.store, &id).await?;
+    let aut = super::plots::stored_automaton(&app, &id).await?;
+    if aut.mode_index(&mode).is_none() {
+        return Err(ApiError::NotFound(format!(
+            "automaton {id}: {}",
+            wire::unknown_mode_message(&aut, &mode).replacen("there is no mode", "has no mode", 1)
+        )));
+    }
+    let state = query_state(&aut, params.state.as_deref())?;
+    let keys: Vec<GridKey> = GridKind::MODE.iter().map(|&k| GridKey::mode(&mode, k)).collect();
+    let values = super::plots::cached_grids(&app, &id, &keys).await?;
+    let at = |k: usize| {
+        aut.grid.interpolate(&values[k], &state).ok_or_else(|| ApiError::Internal(format!("grid {k} cannot be read")))
+    };
+    let (initial, local, safe) = (at(0)?, at(1)?, at(2)?);
+    let doc = views::ValuesDoc { mode, state, initial, local, safe, in_safe_set: safe >= 0.0 };
+    Ok(json(StatusCode::OK, &doc))
+}
+
+/// The `state` query parameter: one number per state, comma-separated, inside the grid's box.
+fn query_state(aut: &crate::spec::Automaton, text: Option<&str>) -> Result<Vec<f64>, ApiError> {
+    let names = aut.states.join(",");
+    let at = Some("?state".to_string());
+    let Some(text) = text else {
+        return Err(ApiError::BadRequest {
+            code: ErrorCode::InvalidQuery,
+            message: format!("give the state as `?state=` and one number per state ({names}), comma-separated"),
+            path: at,
+        });
+    };
+    let state: Vec<f64> = match text.split(',').map(|v| v.trim().parse::<f64>()).collect() {
+        Ok(s) => s,
+        Err(_) => {
+            return Err(ApiError::BadRequest {
+                code: ErrorCode::InvalidQuery,
+                message: format!("`state` must be numbers separated by commas, one per state ({names}), got `{text}`"),
+                path: at,
+            })
+        }
+    };
+    let wire_err = |code, message: String| ApiError::Wire(wire::WireError::new(code, message, at.clone()));
+    if state.len() != aut.states.len() {
+        let message = format!("`state` needs {} numbers ({names}), got {}", aut.states.len(), state.len());
+        return Err(wire_err(ErrorCode::WrongDimension, message));
+    }
+    if let Some(i) = state.iter().position(|v| !v.is_finite()) {
+        return Err(wire_err(ErrorCode::NonFinite, format!("state {} is not a finite number", aut.states[i])));
+    }
+    if let Some(i) = aut.grid.axes().iter().zip(&state).position(|(a, &v)| !a.periodic && (v < a.lo || v > a.hi)) {
+        let a = aut.grid.axis(i);
+        let message =
+            format!("state {} = {} lies outside the grid's range [{}, {}]", aut.states[i], state[i], a.lo, a.hi);
+        return Err(wire_err(ErrorCode::OutsideGrid, message));
+    }
+    Ok(state)
 }
 
 // ---------------------------------------------------------------------------------------------

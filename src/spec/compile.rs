@@ -36,14 +36,16 @@ impl Compiler<'_> {
             ExprErrorKind::UnknownName => K::UnknownName,
             _ => K::Expression,
         };
+        let near = e.suggestion(&self.scope);
         let hint = if kind == K::UnknownName {
-            if self.scope.vars.is_empty() {
-                " (only params may appear here)"
+            let what = if self.scope.vars.is_empty() {
+                "only params may appear here"
             } else {
-                " (it is neither a state nor a param)"
-            }
+                "it is neither a state nor a param"
+            };
+            format!(" ({what}{near})")
         } else {
-            ""
+            near
         };
         SpecError::new(kind, path, format!("in {what} `{}`: {e}{hint}", clip(src)))
     }

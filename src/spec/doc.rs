@@ -212,13 +212,10 @@ pub(crate) fn pointer_from_path(path: &serde_path_to_error::Path) -> String {
     }
 }
 
-/// serde_json's message without its "at line L column C" suffix, which we replace by the path.
+/// serde_json's message in plain words (`crate::json_errors`), its "at line L column C" suffix
+/// replaced by the line and column in parentheses.
 fn strip_position(e: &serde_json::Error) -> String {
-    let s = e.to_string();
-    let msg = match s.rfind(" at line ") {
-        Some(i) => s[..i].to_string(),
-        None => s,
-    };
+    let msg = crate::json_errors::describe(e);
     if e.line() > 0 {
         format!("{msg} (line {}, column {})", e.line(), e.column())
     } else {

@@ -31,7 +31,13 @@ pub(super) fn compile_transitions(
         let base = format!("/transitions/{ti}");
         let find = |name: &str, key: &str| {
             modes.iter().position(|q| q.name == name).ok_or_else(|| {
-                SpecError::new(K::UnknownMode, format!("{base}/{key}"), format!("there is no mode named `{name}`"))
+                let names: Vec<&str> = modes.iter().map(|q| q.name.as_str()).collect();
+                let said = format!("there is no mode named `{name}`");
+                SpecError::new(
+                    K::UnknownMode,
+                    format!("{base}/{key}"),
+                    crate::suggest::unknown(&said, name, &names, "the modes are"),
+                )
             })
         };
         let from = find(&td.from, "from")?;

@@ -177,7 +177,12 @@ fn build_grid(doc: &SpecDoc, limits: &SpecLimits) -> Result<Grid, SpecError> {
                 return Err(SpecError::new(
                     K::UnknownPeriodicAxis,
                     format!("/grid/periodic/{i}"),
-                    format!("`{name}` is not a state, so it cannot be a periodic axis"),
+                    crate::suggest::unknown(
+                        &format!("`{name}` is not a state, so it cannot be a periodic axis"),
+                        name,
+                        &doc.states.iter().map(String::as_str).collect::<Vec<_>>(),
+                        "the states are",
+                    ),
                 ))
             }
         }
@@ -206,7 +211,8 @@ fn build_grid(doc: &SpecDoc, limits: &SpecLimits) -> Result<Grid, SpecError> {
             K::GridTooLarge,
             "/grid/points",
             format!(
-                "the grid has {points} points ({} per grid), more than this server's limit of {limit}",
+                "the grid has {points} points ({} per grid), more than this server's limit of {limit}: use fewer \
+                 points per axis, or start the server with a larger --max-grid-points",
                 human_bytes(points.saturating_mul(4))
             ),
         ),
@@ -231,7 +237,8 @@ fn check_total_points(
             K::GridTooLarge,
             "/grid/points",
             format!(
-                "the synthesis would store {grids_stored} grids of {} points ({} in all), more than this server's limit of {} points",
+                "the synthesis would store {grids_stored} grids of {} points ({} in all), more than this server's limit \
+                 of {} points: use fewer points per axis, or start the server with a larger --max-total-points",
                 grid.len(),
                 human_bytes(total * 4),
                 limits.max_total_points
@@ -275,7 +282,12 @@ fn check_units(doc: &SpecDoc) -> Result<(), SpecError> {
             return Err(SpecError::new(
                 K::UnknownName,
                 format!("/units/{}", escape_pointer(key)),
-                format!("`{key}` is neither a state nor a control"),
+                crate::suggest::unknown(
+                    &format!("`{key}` is neither a state nor a control"),
+                    key,
+                    &doc.states.iter().chain(&doc.controls).map(String::as_str).collect::<Vec<_>>(),
+                    "units label",
+                ),
             ));
         }
     }
