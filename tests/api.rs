@@ -76,6 +76,31 @@ async fn post_poll_download_filter_and_simulate() {
     assert_eq!(t_list["grids"][0], *refined);
     assert_eq!(srv.get(&format!("/v1/automata/{id}/transitions/ice/dry/grids")).await.0, 404);
 
+    // The values of a mode's grids at a state: at a node, the node's value; halfway between nodes,
+    // the mean of the cell's eight corners.
+    let r = srv.client.get(srv.url(&format!("/v1/automata/{id}/modes/dry/grids/safe"))).send().await.unwrap();
+    let safe = ValueGrid::from_npy_bytes(&r.bytes().await.unwrap(), "safe").unwrap();
+    let coord = |axis: usize, i: f64| {
+        let (lo, hi) = ([-20.0, 10.0, 0.0][axis], [120.0, 40.0, 100.0][axis]);
+        lo + i * (hi - lo) / (spec["grid"]["points"][axis].as_f64().unwrap() - 1.0)
+    };
+    let at = |i: usize, j: usize, k: usize| safe.values[(i * 21 + j) * 21 + k] as f64;
+    let state = format!("{},{},{}", coord(0, 7.0), coord(1, 12.0), coord(2, 15.0));
+    let (s, v) = srv.get(&format!("/v1/automata/{id}/modes/dry/values?state={state}")).await;
+    assert_eq!(s, 200, "{v}");
+    assert_eq!(v["mode"], "dry");
+    assert!((v["safe"].as_f64().unwrap() - at(7, 12, 15)).abs() < 1e-9, "{v} vs {}", at(7, 12, 15));
+    assert_eq!(v["in_safe_set"], v["safe"].as_f64().unwrap() >= 0.0);
+    let state = format!("{},{},{}", coord(0, 7.5), coord(1, 12.5), coord(2, 15.5));
+    let (_, v) = srv.get(&format!("/v1/automata/{id}/modes/dry/values?state={state}")).await;
+    let mean = [(7, 12, 15), (8, 12, 15), (7, 13, 15), (8, 13, 15), (7, 12, 16), (8, 12, 16), (7, 13, 16), (8, 13, 16)]
+        .iter()
+        .map(|&(i, j, k)| at(i, j, k))
+        .sum::<f64>()
+        / 8.0;
+    assert!((v["safe"].as_f64().unwrap() - mean).abs() < 1e-4, "{v} vs {mean}");
+    assert!(v["initial"].is_number() && v["local"].is_number(), "{v}");
+
     // Filter.
     let q = json!({"mode": "dry", "state": [50.0, 25.0, 60.0], "u_nom": [0.0]});
     let (s, f) = srv.post(&format!("/v1/automata/{id}/filter"), &q).await;
@@ -642,5 +667,59 @@ async fn the_openapi_document_is_the_file_and_describes_every_route() {
     for part in text.split("\"$ref\": \"#/components/schemas/").skip(1) {
         let name = &part[..part.find('"').unwrap()];
         assert!(schemas.contains_key(name), "dangling $ref {name}");
+    }
+    let responses = doc["components"]["responses"].as_object().unwrap();
+    for part in text.split("\"$ref\": \"#/components/responses/").skip(1) {
+        let name = &part[..part.find('"').unwrap()];
+        assert!(responses.contains_key(name), "dangling $ref {name}");
+    }
+}
+
+#[test]
+fn the_openapi_document_lists_every_error_code_and_the_statuses_every_route_shares() {
+    let doc: Value = serde_json::from_str(service::openapi::DOCUMENT).unwrap();
+    // The error codes are ErrorCode's, no more and no fewer.
+    let listed: Vec<&str> = doc["components"]["schemas"]["Error"]["properties"]["error"]["properties"]["code"]["enum"]
+        .as_array()
+        .expect("Error.code has an enum")
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    let mut codes: Vec<&str> = Vec::new();
+    for code in hycbf::error_code::ErrorCode::ALL {
+        if !codes.contains(&code.as_str()) {
+            codes.push(code.as_str());
+        }
+    }
+    assert_eq!(listed, codes, "Error.code's enum in api/openapi.json is ErrorCode's list, in its order");
+    // What every route can answer whatever it does: 401 without a key (unless open), 403 for a
+    // read-only key on a write route, 400 for a path segment that cannot be read.
+    let paths = &doc["paths"];
+    for (method, path) in service::ROUTES {
+        let op = &paths[*path][method.to_lowercase()];
+        let statuses: Vec<&String> = op["responses"].as_object().unwrap().keys().collect();
+        let has = |s: &str| statuses.iter().any(|k| *k == s);
+        let concrete = path.replace('{', "x").replace('}', "");
+        let needed = service::auth::required(&method.parse().unwrap(), &concrete);
+        if needed.is_some() {
+            assert!(has("401"), "{method} {path} needs a key but does not list 401: {statuses:?}");
+        }
+        if needed == Some(service::auth::Access::ReadWrite) {
+            assert!(has("403"), "{method} {path} needs a read-write key but does not list 403: {statuses:?}");
+        }
+        if path.contains('{') {
+            assert!(has("400"), "{method} {path} has a path parameter but does not list 400: {statuses:?}");
+        }
+        // A media type holds a schema, examples or an encoding; anything else fails the validator.
+        for (status, response) in op["responses"].as_object().unwrap() {
+            for (media, object) in response["content"].as_object().into_iter().flatten() {
+                for key in object.as_object().unwrap().keys() {
+                    assert!(
+                        ["schema", "example", "examples", "encoding"].contains(&key.as_str()),
+                        "{method} {path} {status} {media} has `{key}`, which a media type object may not have"
+                    );
+                }
+            }
+        }
     }
 }
