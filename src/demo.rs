@@ -1,13 +1,17 @@
 //! `hycbf demo`: the paper's two case studies end to end.
 //!
-//! Owns: the scenarios of the paper's figures (adaptive cruise control from dry road onto ice, and
-//! the extended Dubins car from dry onto wet ground), running the three controllers from each,
-//! the comparison table and the figures. Synthesis and storage come from the library and the
-//! store; this module only orchestrates and reports.
+//! Owns: the case studies (`CASES`: adaptive cruise control from dry road onto ice, and the
+//! extended Dubins car from dry onto wet ground, each with the scenario of the paper's figures),
+//! running the three controllers from each scenario, the figures and the reports it writes, and
+//! the text it prints. Synthesis and storage come from the library and the store, the table and
+//! its wording from `comparison`; this module only orchestrates. A new case study is one entry of
+//! `CASES`.
 
 use std::fmt::Write as _;
 use std::path::Path;
 
+use crate::comparison;
+pub use crate::comparison::{controller_name, Quantity, Row};
 use crate::figures::{self, SimulationPlan, SlicePlan};
 use crate::filter::SafetyFilter;
 use crate::plot::{self, Curve, Layer, Series, SliceView, TimePanel};
@@ -52,24 +56,41 @@ pub fn dubins_scenario(controller: ControllerDoc) -> SimulateRequest {
     }
 }
 
-/// One row of the comparison table.
-#[derive(Debug, Clone)]
-pub struct Row {
-    pub case: &'static str,
-    pub controller: ControllerDoc,
-    /// `None` where the controller does not apply (the table says why).
-    pub result: Option<SimulateResponse>,
-    pub note: Option<String>,
+/// A case study of the demo: its spec, its scenario, the plane of its figures and the state the
+/// table reports as the speed at the switch.
+#[derive(Debug, Clone, Copy)]
+pub struct Case {
+    /// The short name in the table and in file names (`acc-phase.svg`).
+    pub name: &'static str,
+    /// What it is, in a few words, for the demo's narration.
+    pub title: &'static str,
+    pub spec: &'static str,
+    pub scenario: fn(ControllerDoc) -> SimulateRequest,
+    /// The two states the figures plot.
+    pub plane: (usize, usize),
+    /// The state `speed@sw` shows.
+    pub speed: &'static str,
 }
 
-fn controller_name(c: ControllerDoc) -> &'static str {
-    match c {
-        ControllerDoc::SwitchAware => "switch-aware",
-        ControllerDoc::SwitchUnaware => "switch-unaware",
-        ControllerDoc::Global => "global",
-        ControllerDoc::None => "unfiltered",
-    }
-}
+/// The case studies, in the order the demo runs them.
+pub const CASES: &[Case] = &[
+    Case {
+        name: "acc",
+        title: "adaptive cruise control, from dry road onto ice at p = 100 m",
+        spec: ACC_SPEC,
+        scenario: acc_scenario,
+        plane: (1, 2),
+        speed: "v",
+    },
+    Case {
+        name: "dubins",
+        title: "an extended Dubins car, from dry onto wet ground at x = 8 m, between two obstacles",
+        spec: DUBINS_SPEC,
+        scenario: dubins_scenario,
+        plane: (0, 1),
+        speed: "v",
+    },
+];
 
 /// Each controller's colour in the comparison figures, apart from the sets' palette.
 fn controller_colour(c: ControllerDoc) -> plotters::style::RGBColor {
@@ -84,7 +105,7 @@ fn controller_colour(c: ControllerDoc) -> plotters::style::RGBColor {
 const CONTROLLERS: [ControllerDoc; 3] =
     [ControllerDoc::SwitchAware, ControllerDoc::SwitchUnaware, ControllerDoc::Global];
 
-/// Runs the three controllers of one case.
+/// Runs the three controllers of one case (the rows' `speed` is left for the caller to name).
 pub fn run_case(
     case: &'static str,
     filter: &SafetyFilter,
@@ -99,61 +120,18 @@ pub fn run_case(
                     controller: c,
                     result: None,
                     note: Some("no global CBF: the modes' safe regions differ, so none exists".into()),
+                    speed: None,
                 });
             }
             let r = wire::simulate(filter, &scenario(c)).map_err(|e| format!("{case} {}: {e}", controller_name(c)))?;
-            Ok(Row { case, controller: c, result: Some(r), note: None })
+            Ok(Row { case, controller: c, result: Some(r), note: None, speed: None })
         })
         .collect()
 }
 
-/// The comparison table, as text.
+/// The comparison table, as text (`comparison::table`).
 pub fn table(rows: &[Row]) -> String {
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "{:<8} {:<15} {:>10} {:>9} {:>9} {:>10} {:>8} {:>10}",
-        "case", "controller", "min c(x)", "violated", "speed@sw", "h_next@sw", "in S", "t goal [s]"
-    );
-    for r in rows {
-        match &r.result {
-            None => {
-                let _ = writeln!(
-                    s,
-                    "{:<8} {:<15} {}",
-                    r.case,
-                    controller_name(r.controller),
-                    r.note.as_deref().unwrap_or("")
-                );
-            }
-            Some(res) => {
-                let sw = res.switches.first();
-                let speed = sw.map(|s| format!("{:.2}", *s.state.last().unwrap_or(&f64::NAN))).unwrap_or("-".into());
-                let speed = if r.case == "acc" {
-                    sw.map(|s| format!("{:.2}", s.state[1])).unwrap_or("-".into())
-                } else {
-                    speed
-                };
-                let h_next = sw.map(|s| format!("{:.3}", s.h_next)).unwrap_or("-".into());
-                let in_s = sw.map(|s| if s.in_safe_switching_set { "yes" } else { "no" }).unwrap_or("-");
-                let goal =
-                    if res.metrics.stopped { format!("{:.2}", res.metrics.t_final) } else { "not reached".into() };
-                let _ = writeln!(
-                    s,
-                    "{:<8} {:<15} {:>10.3} {:>9} {:>9} {:>10} {:>8} {:>10}",
-                    r.case,
-                    controller_name(r.controller),
-                    res.metrics.min_constraint.unwrap_or(f64::NAN),
-                    if res.metrics.violated { "YES" } else { "no" },
-                    speed,
-                    h_next,
-                    in_s,
-                    goal
-                );
-            }
-        }
-    }
-    s
+    comparison::table(rows)
 }
 
 /// Writes the figures of one case into `dir`; returns the files written. `unfiltered` is the
@@ -302,37 +280,68 @@ pub fn figures(
 }
 
 /// The whole demo: obtains each case's synthesis through `obtain` (the command line stores it in
-/// SQLite like a POST would), simulates the three controllers, prints the table and writes the
-/// figures into `out`. Returns the text it printed.
+/// SQLite like a POST would), simulates the three controllers, writes the figures and each case's
+/// synthesis report (`CASE-report.json`) into `out`, and returns the text to print: the table,
+/// what its columns mean, one sentence per case, and where the files went.
 pub fn run_with(obtain: &mut dyn FnMut(&Automaton) -> Result<Synthesis, String>, out: &Path) -> Result<String, String> {
     let mut text = String::new();
     let mut rows = Vec::new();
     let mut files = Vec::new();
-    for (case, spec, scenario, plane) in [
-        ("acc", ACC_SPEC, acc_scenario as fn(ControllerDoc) -> SimulateRequest, (1usize, 2usize)),
-        ("dubins", DUBINS_SPEC, dubins_scenario as fn(ControllerDoc) -> SimulateRequest, (0, 1)),
-    ] {
-        let aut = Automaton::from_json(spec.as_bytes()).map_err(|e| format!("{case}: {e}"))?;
+    let mut reports = Vec::new();
+    for case in CASES {
+        let aut = Automaton::from_json(case.spec.as_bytes()).map_err(|e| format!("{}: {e}", case.name))?;
         let synthesis = obtain(&aut)?;
         let checks = &synthesis.report.theorem2;
         let _ = writeln!(
             text,
-            "{case}: {} grid points, synthesis {:.1} s, Theorem 2 {}",
-            synthesis.report.grid_points,
+            "{}: {} ({} grid points), synthesis {:.1} s, Theorem 2 {}",
+            case.name,
+            case.title,
+            crate::human::thousands(synthesis.report.grid_points as u128),
             synthesis.report.seconds,
-            if checks.holds { "holds" } else { "does not hold on every node (see the report)" }
+            if checks.holds {
+                "holds".to_string()
+            } else {
+                format!(
+                    "does not hold on every node (see {})",
+                    out.join(format!("{}-report.json", case.name)).display()
+                )
+            }
         );
         let filter = SafetyFilter::new(aut.clone(), &synthesis);
-        let case_rows = run_case(if case == "acc" { "acc" } else { "dubins" }, &filter, scenario)?;
-        let unfiltered =
-            wire::simulate(&filter, &scenario(ControllerDoc::None)).map_err(|e| format!("{case} unfiltered: {e}"))?;
-        files.extend(figures(case, &aut, &synthesis, &case_rows, Some(&unfiltered), plane, out)?);
+        let speed = aut.states.iter().position(|s| s == case.speed).map(|axis| Quantity {
+            axis,
+            name: case.speed.to_string(),
+            unit: aut.units.get(case.speed).cloned(),
+        });
+        let mut case_rows = run_case(case.name, &filter, case.scenario)?;
+        case_rows.iter_mut().for_each(|r| r.speed = speed.clone());
+        let (name, plane) = (case.name, case.plane);
+        let unfiltered = wire::simulate(&filter, &(case.scenario)(ControllerDoc::None))
+            .map_err(|e| format!("{name} unfiltered: {e}"))?;
+        files.extend(figures(name, &aut, &synthesis, &case_rows, Some(&unfiltered), plane, out)?);
+        reports.push(write_report(case.name, &synthesis, out)?);
         rows.extend(case_rows);
     }
-    let _ = writeln!(text, "\n{}", table(&rows));
-    let _ = writeln!(text, "figures written to {}:", out.display());
+    let _ = writeln!(text, "\n{}", comparison::table(&rows));
+    let _ = writeln!(text, "{}", comparison::legend());
+    let _ = writeln!(text, "What the rows show:\n{}", comparison::summary(&rows));
+    let _ = writeln!(text, "The synthesis reports (set volumes, Theorem 2's checks, how each solve stopped):");
+    for f in reports {
+        let _ = writeln!(text, "  {f}");
+    }
+    let _ = writeln!(text, "The figures (SVG: the sets with the trajectories, each controller's run, c(x) over time):");
     for f in files {
         let _ = writeln!(text, "  {f}");
     }
     Ok(text)
+}
+
+/// Writes a case's synthesis report as `CASE-report.json` into `dir`; returns the file's path.
+fn write_report(case: &str, synthesis: &Synthesis, dir: &Path) -> Result<String, String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let file = dir.join(format!("{case}-report.json"));
+    let json = serde_json::to_string_pretty(&synthesis.report).map_err(|e| format!("cannot write a report: {e}"))?;
+    std::fs::write(&file, json + "\n").map_err(|e| format!("cannot write {}: {e}", file.display()))?;
+    Ok(file.display().to_string())
 }

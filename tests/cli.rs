@@ -90,6 +90,12 @@ fn synth_stores_the_result_and_export_writes_loadable_grids() {
     let aut: Value = serde_json::from_slice(&out.stdout).expect("synth prints the automaton JSON");
     assert_eq!(aut["status"], "succeeded");
     assert_eq!(aut["job"]["attempts"], 1);
+    // Standard error is not a terminal here: the progress is lines, from the start to the end.
+    let log = text(&out.stderr);
+    let lines: Vec<&str> = log.lines().collect();
+    assert_eq!(lines.first().copied(), Some("acc-cli: started"), "{log}");
+    assert!(lines.last().is_some_and(|l| l.starts_with("acc-cli: succeeded after ")), "{log}");
+    assert!(!log.contains('\r') && !log.contains('\u{1b}'), "no bar drawn into a pipe: {log:?}");
     assert_eq!(aut["report"]["shape"], json!([16, 21, 21]));
     let id = aut["id"].as_str().unwrap().to_string();
 

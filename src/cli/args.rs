@@ -65,9 +65,10 @@ pub enum Command {
     /// Monte-Carlo check of a synthesised automaton: random states of the certified set of a mode,
     /// random nominal controllers, the chosen controller; prints the counts as JSON.
     Montecarlo(MonteCarloArgs),
-    /// The paper's two case studies end to end: synthesis, three controllers, a table, plots.
+    /// The paper's case studies end to end: synthesis, three controllers, a table that says what it
+    /// shows, figures and reports.
     Demo {
-        /// Where the plots go.
+        /// Where the figures (SVG) and the synthesis reports (JSON) go.
         #[arg(long, default_value = "demo-out")]
         out: PathBuf,
     },

@@ -9,10 +9,11 @@
 //! It must not reach into the HTTP layer or answer differently from it: both shells go through
 //! `app` and `wire`.
 //!
-//! The files: `args` (the clap definitions), `serve`, `validate`, `synth` (synth and demo) and
-//! `stored` (export, filter, simulate, plot).
+//! The files: `args` (the clap definitions), `serve`, `validate`, `synth` (synth and demo),
+//! `progress` (a job's progress on standard error) and `stored` (export, filter, simulate, plot).
 
 mod args;
+mod progress;
 mod serve;
 mod stored;
 mod synth;
@@ -61,7 +62,7 @@ impl From<StoreError> for CliError {
 impl From<AppError> for CliError {
     fn from(e: AppError) -> Self {
         CliError::Failed(match e {
-            AppError::UnknownAutomaton { id } => format!("there is no automaton {id}"),
+            AppError::UnknownAutomaton { id, hint } => format!("there is no automaton {id}{hint}"),
             AppError::NotReady { id, status: Some(status), error: Some(e) } => {
                 format!("automaton {id} is not ready (its job {status}: {e})")
             }
@@ -196,8 +197,8 @@ async fn open_succeeded(db: &Path, id: &str) -> Result<Store, CliError> {
     let store = Store::open(db).await?;
     match require_succeeded(&store, id).await {
         Ok(()) => Ok(store),
-        Err(AppError::UnknownAutomaton { .. }) => {
-            Err(CliError::Failed(format!("there is no automaton {id} in {}", db.display())))
+        Err(AppError::UnknownAutomaton { hint, .. }) => {
+            Err(CliError::Failed(format!("there is no automaton {id} in {}{hint}", db.display())))
         }
         Err(e) => Err(e.into()),
     }
