@@ -70,6 +70,8 @@ pub struct Case {
     pub plane: (usize, usize),
     /// The state `speed@sw` shows.
     pub speed: &'static str,
+    /// The scenario in words, as the dashboard shows it beside the start it fills in.
+    pub scenario_words: &'static str,
 }
 
 /// The case studies, in the order the demo runs them.
@@ -81,6 +83,8 @@ pub const CASES: &[Case] = &[
         scenario: acc_scenario,
         plane: (1, 2),
         speed: "v",
+        scenario_words: "On dry road at p = 0 m, 22 m/s, 85 m behind the lead car, nominally speeding up to 30 m/s; \
+                         ice from p = 100 m; the run stops at p = 150 m.",
     },
     Case {
         name: "dubins",
@@ -89,8 +93,34 @@ pub const CASES: &[Case] = &[
         scenario: dubins_scenario,
         plane: (0, 1),
         speed: "v",
+        scenario_words: "On dry ground at (7, 10) between the obstacles at 3.9 m/s, heading down towards the wet \
+                         ground (x >= 8) and the second obstacle, nominally steering for (18, 5) at 3 m/s; the run \
+                         stops at x = 16.",
     },
 ];
+
+/// The case studies' scenarios as the dashboard's simulation opens on them
+/// (`/ui/example-scenarios.json`): per case the example's name, states and content id (so the page
+/// knows which automaton it fits), the scenario in words, the plane of its figures, and the
+/// simulate request.
+pub fn scenarios_json() -> String {
+    let list: Vec<serde_json::Value> = CASES
+        .iter()
+        .filter_map(|c| {
+            let aut = Automaton::from_json(c.spec.as_bytes()).ok()?;
+            Some(serde_json::json!({
+                "case": c.name,
+                "name": aut.name,
+                "automaton_id": aut.id(),
+                "states": aut.states,
+                "description": c.scenario_words,
+                "plane": [&aut.states[c.plane.0], &aut.states[c.plane.1]],
+                "request": (c.scenario)(ControllerDoc::SwitchAware),
+            }))
+        })
+        .collect();
+    serde_json::to_string_pretty(&list).unwrap_or_else(|_| "[]".into())
+}
 
 /// Each controller's colour in the comparison figures, apart from the sets' palette.
 fn controller_colour(c: ControllerDoc) -> plotters::style::RGBColor {

@@ -67,6 +67,17 @@ async fn every_asset_is_served_with_its_type_and_a_validator() {
     // The examples are the repository's own files, byte for byte.
     let acc = client.get(format!("{}/ui/example-acc.json", srv.base)).send().await.unwrap().text().await.unwrap();
     assert_eq!(acc, include_str!("../api/examples/acc.json"));
+    // The scenarios the simulation opens on are the demo's, for the examples' own ids.
+    let scenarios: serde_json::Value =
+        client.get(format!("{}/ui/example-scenarios.json", srv.base)).send().await.unwrap().json().await.unwrap();
+    let acc_id = hycbf::Automaton::from_json(hycbf::examples::ACC.as_bytes()).unwrap().id();
+    let acc = scenarios.as_array().unwrap().iter().find(|s| s["case"] == "acc").expect("the ACC scenario");
+    assert_eq!(acc["automaton_id"], acc_id);
+    assert_eq!(acc["states"], serde_json::json!(["p", "v", "d"]));
+    assert_eq!(acc["plane"], serde_json::json!(["v", "d"]));
+    let demo = hycbf::demo::acc_scenario(hycbf::wire::ControllerDoc::SwitchAware);
+    assert_eq!(acc["request"], serde_json::to_value(&demo).unwrap());
+    assert_eq!(scenarios.as_array().unwrap().len(), hycbf::demo::CASES.len());
 
     for missing in ["nothing.js", "..%2Fsrc%2Flib.rs", "index.htm"] {
         let r = client.get(format!("{}/ui/{missing}", srv.base)).send().await.unwrap();

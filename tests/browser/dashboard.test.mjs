@@ -52,6 +52,12 @@ async function launch() {
 
 const shot = (page, name) => page.screenshot({ path: path.join(SHOTS, name), fullPage: false });
 
+/** The tolerance a report's solves were held to (the solve's own, else the spec's default). */
+function doc0Tolerance(report) {
+  const s = report.transitions.find((t) => t.solve)?.solve;
+  return s && typeof s.tolerance === 'number' ? s.tolerance : 1e-3;
+}
+
 /** Submits a spec file through the form's file upload. */
 async function submitFile(page, base, file) {
   await page.goto(`${base}/#/new`);
@@ -115,9 +121,33 @@ test('the dashboard, open server', async (t) => {
     assert.match(await page.locator('#automaton-progress .bar-label').textContent(), /^100%/);
     await page.waitForSelector('#theorem2-checks li');
     assert.match(await page.locator('#theorem2-verdict').textContent(), /holds/);
-    // Two non-empty safe sets, one switch, two feasibility checks: five, all passing.
-    assert.equal(await page.locator('#theorem2-checks li').count(), 5);
-    assert.equal(await page.locator('#theorem2-checks li[data-holds="true"]').count(), 5);
+    // Two non-empty safe sets, one switch, two feasibility checks (and a guard check per
+    // transition where the report has them), all passing.
+    const report = (await (await fetch(`${BASE}/v1/automata/${accId}`)).json()).report;
+    const t2 = report.theorem2;
+    const nChecks = t2.nonempty_safe_sets.length + t2.switching.length + t2.control_feasibility.length + (t2.guard_invariant || []).length;
+    assert.ok(nChecks >= 5, `the report has ${nChecks} checks`);
+    assert.equal(await page.locator('#theorem2-checks li').count(), nChecks);
+    assert.equal(await page.locator('#theorem2-checks li[data-holds="true"]').count(), nChecks);
+    // Each condition says what it checks; the switching one reads as a non-empty intersection.
+    const switching = await page.locator('#theorem2-checks li[data-check="switching"]').textContent();
+    assert.match(switching, /a safe switch exists/);
+    assert.match(switching, /∩ Guard is non-empty, or C\*dry never reaches the guard/);
+    assert.match(switching, /holds: [\d,]+ guard nodes lie in both safe sets/);
+    assert.match(await page.locator('#theorem2-checks li[data-check="nonempty"]').first().textContent(), /certified safe/);
+    // A solve stopped at the horizon with its residual above the tolerance is flagged.
+    const tol = doc0Tolerance(report);
+    const unconverged = report.transitions.filter((t) => t.solve && t.solve.stop !== 'converged');
+    const flag = page.locator('#theorem2-convergence');
+    assert.equal(await flag.getAttribute('data-converged'), unconverged.length ? 'false' : 'true');
+    if (unconverged.length) {
+      assert.match(await flag.textContent(), /did not converge/);
+      const flags = await page.locator('#convergence-flags').textContent();
+      assert.match(flags, /refine dry → ice/);
+      const ratio = unconverged[0].solve.residual / tol;
+      assert.match(flags, new RegExp(`${Math.round(ratio)}(\\.\\d+)?× the tolerance`), `the flag gives the residual in tolerances (${ratio}): ${flags}`);
+      assert.match(await page.locator('#report-convergence tbody').textContent(), /not converged/);
+    }
     const modes = await page.locator('#report-modes tbody tr').allTextContents();
     assert.equal(modes.length, 2);
     assert.match(modes[0], /^dry/);
@@ -175,17 +205,31 @@ test('the dashboard, open server', async (t) => {
     await shot(page, '03-slices.png');
   });
 
-  await t.test('the three controllers side by side on the ACC scenario', async () => {
+  await t.test('the simulation opens on the ACC scenario, checks the start, runs the three controllers', async () => {
     await page.goto(`${BASE}/#/automata/${accId}/simulate`);
     await page.waitForSelector('#sim-form');
-    await page.selectOption('#sim-mode', 'dry');
-    await page.fill('#sim-state-p', '0');
-    await page.fill('#sim-state-v', '22');
-    await page.fill('#sim-state-d', '85');
-    await page.fill('#sim-nominal-u', 'm*(30 - v)');
-    await page.fill('#sim-dt', '0.05');
-    await page.fill('#sim-tend', '30');
-    await page.fill('#sim-stop', 'p - 150');
+    // The case study's scenario (the one `hycbf demo` runs), not a corner of the grid.
+    assert.match(await page.locator('#sim-scenario').textContent(), /case study’s scenario/);
+    const value = (sel) => page.locator(sel).inputValue();
+    assert.deepEqual(
+      [await value('#sim-mode'), await value('#sim-state-p'), await value('#sim-state-v'), await value('#sim-state-d')],
+      ['dry', '0', '22', '85']);
+    assert.equal(await value('#sim-nominal-u'), 'm*(30 - v)');
+    assert.deepEqual([await value('#sim-dt'), await value('#sim-tend'), await value('#sim-stop')], ['0.05', '30', 'p - 150']);
+    // The start lies in the certified set; one too close for its speed does not, and says so.
+    await page.waitForSelector('#sim-start-check[data-inside="true"]');
+    assert.match(await page.locator('#sim-start-check').textContent(), /Inside the certified set C\*dry/);
+    await page.fill('#sim-state-p', '95');
+    await page.fill('#sim-state-v', '30');
+    await page.fill('#sim-state-d', '40');
+    await page.waitForSelector('#sim-start-check[data-inside="false"]');
+    const outside = await page.locator('#sim-start-check').textContent();
+    assert.match(outside, /Outside the certified set C\*dry/);
+    assert.match(outside, /safe = -57\.5/);
+    assert.match(outside, /infeasible/);
+    await shot(page, '04a-simulation-outside.png');
+    await page.click('#sim-load-scenario');
+    await page.waitForSelector('#sim-start-check[data-inside="true"]');
     await page.click('#sim-run');
     await page.waitForSelector('#sim-metrics-table tbody tr[data-controller="global"]', { timeout: 60_000 });
     const violated = async (c) => page.locator(`#sim-metrics-table tr[data-controller="${c}"]`).getAttribute('data-violated');
@@ -198,14 +242,21 @@ test('the dashboard, open server', async (t) => {
     await page.waitForFunction(() => document.querySelectorAll('#sim-figures svg').length === 3, null, { timeout: 60_000 });
     const svgs = await page.locator('#sim-figures svg').evaluateAll((ns) => ns.map((n) => n.outerHTML));
     assert.equal(new Set(svgs).size, 3, 'each controller has its own picture');
-    await page.screenshot({ path: path.join(SHOTS, '04-simulation.png'), fullPage: true });
-    // One picture at full size, for reading.
-    await page.locator('.sim-panel[data-controller="switch_unaware"] button.enlarge').click();
-    assert.ok(await page.locator('.sim-panel[data-controller="switch_unaware"]').evaluate((p) => p.classList.contains('large')));
+    // One picture at a time, wide enough to read at 1280 px: the switch-unaware one on its tab.
+    await page.locator('#sim-figure-tabs button[data-controller="switch_unaware"]').click();
+    const shown = await page.locator('.sim-panel:not([hidden])').evaluateAll((ps) => ps.map((p) => p.dataset.controller));
+    assert.deepEqual(shown, ['switch_unaware']);
+    const width = await page.locator('.sim-panel[data-controller="switch_unaware"] svg').evaluate((s) => s.getBoundingClientRect().width);
+    assert.ok(width >= 900, `the figure is ${width} px wide at a 1280 px window`);
     const labels = await svgLabels(page, '.sim-panel[data-controller="switch_unaware"]');
     assert.ok(labels.some((l) => /VIOLATED/.test(l)), `the switch-unaware picture says the constraint was violated: ${labels}`);
     assert.ok(labels.includes('dry.safe') && labels.includes('ice.safe'), `the trajectory is drawn over both safe sets: ${labels}`);
-    await shot(page, '04b-simulation-enlarged.png');
+    assert.ok(labels.includes('v [m/s]') && labels.includes('d [m]'), `drawn in the v-d plane, as the demo draws it: ${labels}`);
+    await page.screenshot({ path: path.join(SHOTS, '04-simulation.png'), fullPage: true });
+    // A row of the table selects its figure too.
+    await page.locator('#sim-metrics-table tr[data-controller="switch_aware"]').click();
+    assert.deepEqual(await page.locator('.sim-panel:not([hidden])').evaluateAll((ps) => ps.map((p) => p.dataset.controller)), ['switch_aware']);
+    await shot(page, '04b-simulation-figure.png');
   });
 
   await t.test('the list shows a running job with its progress bar, and cancels it', async () => {
