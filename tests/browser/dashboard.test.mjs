@@ -159,6 +159,40 @@ test('the dashboard, open server', async (t) => {
     await shot(page, '02-report.png');
   });
 
+  await t.test('the report renders the fields a report may gain', async () => {
+    // The real report with the planned fields added: the card must show them when present.
+    const doc = await (await fetch(`${BASE}/v1/automata/${accId}`)).json();
+    const r = doc.report;
+    const solve = r.transitions[0].solve;
+    Object.assign(solve, { stop: 'horizon_reached', reason: 'the horizon came first', tolerance: 0.002, sign_changes_last_second: 7, reused: true, resumed_from_step: 40 });
+    r.theorem2.control_feasibility[0].cells_checked = 12345;
+    r.theorem2.control_feasibility[0].cells_failed = 0;
+    r.theorem2.guard_invariant = [{ from: 'dry', to: 'ice', holds: true, unsafe_nodes_inside: 0 }];
+    r.global = { safe: { count: 20000, fraction: 0.2136 }, solve: { ...solve, stop: 'converged', reused: false, resumed_from_step: null } };
+    const text = await page.evaluate(async (d) => {
+      const { renderReport } = await import('/ui/report.js');
+      const root = document.createElement('div');
+      renderReport(root, d);
+      return {
+        all: root.textContent,
+        guard: root.querySelector('[data-check="guard_invariant"]')?.textContent,
+        checks: root.querySelectorAll('#theorem2-checks li').length,
+        flag: root.querySelector('#convergence-flags')?.textContent,
+        global: root.querySelector('#report-modes tr[data-global="true"]')?.textContent,
+      };
+    }, doc);
+    assert.match(text.guard, /no unsafe switching state is left inside the refined set/);
+    assert.match(text.guard, /0 nodes of the unsafe switching set have a refined value ≥ 0/);
+    assert.equal(text.checks, 6);
+    assert.match(text.all, /0 of the 12,345 grid cells that meet the safe set fail/);
+    assert.match(text.flag, /refine dry → ice/);
+    assert.match(text.flag, /× the tolerance 0\.002: the horizon came first/);
+    assert.match(text.global, /global.*21\.4%.*20,000/);
+    assert.match(text.all, /reused from an earlier solve/);
+    assert.match(text.all, /resumed from step 40/);
+    assert.match(text.all, /refine the global CBF/);
+  });
+
   await t.test('the slice viewer draws the chosen grids and follows the controls', async () => {
     await page.goto(`${BASE}/#/automata/${accId}/slices`);
     await page.waitForSelector('#slice-figure svg');
