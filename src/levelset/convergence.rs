@@ -1,7 +1,8 @@
 //! The convergence rule of docs/method.md, checked once per second of backward time.
 //!
-//! A solve has converged when its zero level has stopped moving: no grid point changed sign over
-//! the last `STABLE_SECONDS` checked seconds, and the largest change of B among the points within
+//! A solve has converged when its zero level has stopped moving: over each of the last
+//! `STABLE_SECONDS` checked seconds, at most `tolerance` times the points on the zero level changed
+//! sign (none on a grid whose zero level has fewer than `1 / tolerance` points), and the largest change of B among the points within
 //! two cells of the zero level over the last second is below `tolerance` times the value's scale
 //! (the largest `|target|` on the grid, so that the rule reads the same in metres or millimetres).
 //! Far-field drift, which an extrapolated edge keeps up forever, does not count: the sets a solve
@@ -37,6 +38,17 @@ pub(crate) fn value_scale(target: &[f32]) -> f64 {
     }
 }
 
+/// Whether a check's sign changes leave the zero level still, within `tolerance`: at most
+/// `tolerance` times its points (rounded down) changed sign.
+pub(crate) fn still(check: &Check, tolerance: f64) -> bool {
+    check.sign_changes <= allowed(check, tolerance)
+}
+
+/// The sign changes a check may have with the zero level still.
+pub(crate) fn allowed(check: &Check, tolerance: f64) -> usize {
+    (tolerance * check.zero_level as f64).floor() as usize
+}
+
 /// Whether a solve whose zero level has been stable for `stable` checked seconds, and whose last
 /// residual is `residual`, has converged under `threshold`.
 pub(crate) fn converged(stable: usize, residual: f64, threshold: f64) -> bool {
@@ -47,6 +59,8 @@ pub(crate) fn converged(stable: usize, residual: f64, threshold: f64) -> bool {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Check {
     pub sign_changes: usize,
+    /// Points on the zero level (a sign differs from a face neighbour's).
+    pub zero_level: usize,
     /// Largest `|B - B_previous|` near the zero level (0 when there is no zero level).
     pub residual: f64,
 }
@@ -66,7 +80,7 @@ impl Monitor {
     /// Compares `values` with the previous snapshot and makes `values` the new one. Returns the
     /// flat index of the first non-finite value instead, if there is one.
     pub fn check(&mut self, lines: &Lines, values: &[f32]) -> Result<Check, usize> {
-        near_zero_level(lines, values, &mut self.near, &mut self.tmp);
+        let zero_level = near_zero_level(lines, values, &mut self.near, &mut self.tmp);
         let (sign_changes, residual, finite) = values
             .par_chunks(CHUNK)
             .zip(self.snapshot.par_chunks(CHUNK))
@@ -89,14 +103,14 @@ impl Monitor {
             return Err(values.par_iter().position_first(|v| !v.is_finite()).unwrap_or(0));
         }
         self.snapshot.copy_from_slice(values);
-        Ok(Check { sign_changes, residual: residual as f64 })
+        Ok(Check { sign_changes, zero_level, residual: residual as f64 })
     }
 }
 
 /// Marks in `near` the points within `NEAR_CELLS` (Chebyshev) of the zero level of `values`;
-/// `tmp` is working space of the same length. Works line by line (lines of the last axis), so the
-/// inner loops are contiguous.
-pub(crate) fn near_zero_level(lines: &Lines, values: &[f32], near: &mut Vec<u8>, tmp: &mut Vec<u8>) {
+/// `tmp` is working space of the same length; returns how many points lie on the zero level
+/// itself. Works line by line (lines of the last axis), so the inner loops are contiguous.
+pub(crate) fn near_zero_level(lines: &Lines, values: &[f32], near: &mut Vec<u8>, tmp: &mut Vec<u8>) -> usize {
     let len = lines.line_len;
     let last = lines.ndim() - 1;
     // The zero level: a sign differs from a face neighbour.
@@ -122,6 +136,7 @@ pub(crate) fn near_zero_level(lines: &Lines, values: &[f32], near: &mut Vec<u8>,
             }
         }
     });
+    let on_level = near.par_iter().filter(|&&b| b != 0).count();
     // A Chebyshev ball is a box: dilate along each axis in turn.
     for k in 0..=last {
         let src: &[u8] = near;
@@ -148,6 +163,7 @@ pub(crate) fn near_zero_level(lines: &Lines, values: &[f32], near: &mut Vec<u8>,
         });
         std::mem::swap(near, tmp);
     }
+    on_level
 }
 
 /// The first flat index of the line `off` lines away from `line` along axis `k` (not the last):

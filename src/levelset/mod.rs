@@ -130,7 +130,11 @@ pub struct SolveReport {
     pub threshold: f64,
     /// Grid points whose sign changed over the last checked second.
     pub sign_changes_last_second: Option<usize>,
-    /// Consecutive checked seconds without a sign change, at the end.
+    /// Grid points on the zero level at the last check.
+    pub zero_level_points: Option<usize>,
+    /// The sign changes a second may have with the zero level still: `tolerance` times its points.
+    pub allowed_sign_changes: Option<usize>,
+    /// Consecutive checked seconds with the zero level still, at the end.
     pub stable_seconds: usize,
     /// Wall time of the solve, setup included.
     pub seconds: f64,
@@ -286,7 +290,7 @@ impl Run<'_> {
                 let check = monitor
                     .check(&self.lines, &values[..len])
                     .map_err(|point| SolveError::NonFiniteValue { point, which: "computed" })?;
-                stable = if check.sign_changes == 0 { stable + 1 } else { 0 };
+                stable = if convergence::still(&check, self.cfg.tolerance) { stable + 1 } else { 0 };
                 converged = convergence::converged(stable, check.residual, threshold);
                 last = Some(check);
                 while next_check <= time + 1e-9 * self.dt {
@@ -310,6 +314,8 @@ impl Run<'_> {
             residual: last.map(|c| c.residual),
             threshold,
             sign_changes_last_second: last.map(|c| c.sign_changes),
+            zero_level_points: last.map(|c| c.zero_level),
+            allowed_sign_changes: last.map(|c| convergence::allowed(&c, self.cfg.tolerance)),
             stable_seconds: stable,
             seconds: self.started.elapsed().as_secs_f64(),
         };

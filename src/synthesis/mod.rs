@@ -10,6 +10,7 @@
 
 mod certificate;
 mod grids;
+mod repair;
 mod report;
 pub mod reserve;
 mod solve;
@@ -112,6 +113,12 @@ pub fn synthesize(
         modes.push(g);
         refinements.push(rep);
     }
+    // Computed local CBFs are certified in their own mode before anything is refined against them.
+    let mut local_repairs: Vec<Option<repair::RepairSummary>> = vec![None; aut.modes.len()];
+    for (q, mode) in aut.modes.iter().enumerate().filter(|(_, m)| m.refine_cbf) {
+        let mut grids = [repair::RepairGrid { values: &mut modes[q].local, breaks: None }];
+        local_repairs[q] = Some(repair::repair(grid, mode, &mut grids, &|_| false));
+    }
 
     // Step 2: every transition, in parallel where cores allow.
     let guards: Vec<Vec<f32>> = aut.transitions.iter().map(|t| t.guard.sample(grid)).collect();
@@ -142,8 +149,8 @@ pub fn synthesize(
                     on_progress,
                     cancel,
                 )?;
-                let back_unsafe = switching::back_unsafe(h_q, &refined);
                 let (safe_switching, unsafe_switching) = (sets.safe_switching, sets.unsafe_switching);
+                let back_unsafe = Vec::new();
                 Ok((TransitionGrids { refined, safe_switching, unsafe_switching, back_unsafe }, report))
             })
             .collect()
@@ -154,6 +161,32 @@ pub fn synthesize(
         let (g, rep) = r?;
         transitions.push(g);
         solves.push(rep);
+    }
+
+    // Each mode's refined CBFs are certified together, as the filter enforces them; then
+    // `back_unsafe` from the certified grids.
+    let mut safe_repairs: Vec<Option<repair::RepairSummary>> = vec![None; aut.modes.len()];
+    for (q, mode) in aut.modes.iter().enumerate() {
+        let outgoing: Vec<usize> = aut.outgoing(q).collect();
+        if outgoing.is_empty() {
+            continue;
+        }
+        let mut taken: Vec<Vec<f32>> = outgoing.iter().map(|&k| std::mem::take(&mut transitions[k].refined)).collect();
+        {
+            let mut grids: Vec<repair::RepairGrid<'_>> = taken
+                .iter_mut()
+                .zip(&outgoing)
+                .map(|(values, &k)| repair::RepairGrid { values, breaks: Some(&guards[k][..]) })
+                .collect();
+            let switched = |x: &[f64]| outgoing.iter().any(|&k| aut.transitions[k].guard.value(x) >= 0.0);
+            safe_repairs[q] = Some(repair::repair(grid, mode, &mut grids, &switched));
+        }
+        for (values, &k) in taken.into_iter().zip(&outgoing) {
+            transitions[k].refined = values;
+        }
+    }
+    for (k, t) in aut.transitions.iter().enumerate() {
+        transitions[k].back_unsafe = switching::back_unsafe(&modes[t.from].local, &transitions[k].refined);
     }
 
     // C*_q: the pointwise minimum of the refined CBFs of q's outgoing transitions.
@@ -182,6 +215,8 @@ pub fn synthesize(
                 local: SetVolume::of(&modes[q].local),
                 safe: SetVolume::of(&modes[q].safe),
                 refinement: refinements[q].clone(),
+                local_repair: local_repairs[q].clone(),
+                safe_repair: safe_repairs[q].clone(),
             })
             .collect(),
         transitions: aut

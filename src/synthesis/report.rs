@@ -9,6 +9,8 @@ use serde::{Deserialize, Serialize};
 use crate::levelset::{SolveReport, StopReason};
 use crate::sets::count_inside;
 
+pub use super::repair::RepairSummary;
+
 /// Grid counts of one set.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct SetVolume {
@@ -50,17 +52,24 @@ impl From<&SolveReport> for SolveSummary {
             StopReason::Converged => (
                 "converged",
                 format!(
-                    "no grid point changed sign over the last {} s and the zero level moved by {residual} \
-                     in the last second, below {:.3e}",
-                    r.stable_seconds, r.threshold
+                    "the zero level was still for the last {} s ({} of its {} points changed sign in the \
+                     last second, at most {} allowed) and moved by {residual} in it, below {:.3e}",
+                    r.stable_seconds,
+                    r.sign_changes_last_second.unwrap_or(0),
+                    r.zero_level_points.unwrap_or(0),
+                    r.allowed_sign_changes.unwrap_or(0),
+                    r.threshold
                 ),
             ),
             StopReason::HorizonReached => (
                 "horizon_reached",
                 match r.sign_changes_last_second {
-                    Some(c) if c > 0 => {
-                        format!("the horizon came first: {c} grid points still changed sign in its last second")
-                    }
+                    Some(c) if c > r.allowed_sign_changes.unwrap_or(0) => format!(
+                        "the horizon came first: {c} grid points still changed sign in its last second \
+                         (at most {} of the zero level's {} may)",
+                        r.allowed_sign_changes.unwrap_or(0),
+                        r.zero_level_points.unwrap_or(0)
+                    ),
                     Some(_) if r.residual.is_some_and(|x| x > r.threshold) => format!(
                         "the horizon came first: the zero level still moved by {residual} per second, above {:.3e}",
                         r.threshold
@@ -93,6 +102,12 @@ pub struct ModeReport {
     pub safe: SetVolume,
     /// The step-1 refinement, when `refine_cbf` is set.
     pub refinement: Option<SolveSummary>,
+    /// What certifying the computed local CBF took out (with `refine_cbf`).
+    #[serde(default)]
+    pub local_repair: Option<RepairSummary>,
+    /// What certifying `C*_q` took out (when the mode has outgoing transitions).
+    #[serde(default)]
+    pub safe_repair: Option<RepairSummary>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

@@ -1,3 +1,6 @@
+//! Signs at convergence against a run to the horizon: `cargo run --release --example
+//! convergence_signs -- SPEC.json` synthesises SPEC twice, stopping on convergence and not, and
+//! prints how many grid points of each refined grid differ in sign, and where each solve stopped.
 use std::sync::atomic::AtomicBool;
 fn main() {
     let path = std::env::args().nth(1).unwrap();
