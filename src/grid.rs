@@ -148,6 +148,18 @@ impl Grid {
             && self.axes.iter().zip(x).all(|(a, &v)| v.is_finite() && (a.periodic || (v >= a.lo && v <= a.hi)))
     }
 
+    /// Wraps the periodic components of `x` into their axis' range `[lo, hi)`; the others stay.
+    pub fn wrap(&self, x: &mut [f64]) {
+        for (a, v) in self.axes.iter().zip(x.iter_mut()) {
+            if a.periodic && v.is_finite() {
+                *v = a.lo + (*v - a.lo).rem_euclid(a.hi - a.lo);
+                if *v >= a.hi {
+                    *v = a.lo;
+                }
+            }
+        }
+    }
+
     /// The multilinear interpolation of `values` (one per node) at `x`, as the filter's grid CBFs
     /// interpolate (periodic axes wrap); `None` when `x` lies outside the box, is not finite, or has
     /// the wrong length.
@@ -347,6 +359,23 @@ mod tests {
         assert_eq!(g.interpolate(&v, &[0.0, f64::NAN, 0.0]), None);
         assert_eq!(g.interpolate(&v, &[0.0, 20.0]), None);
         assert_eq!(g.interpolate(&v[1..], &[0.0, 20.0, 0.0]), None);
+    }
+
+    #[test]
+    fn wrapping_brings_periodic_components_into_their_range_and_leaves_the_others() {
+        let g = grid3();
+        let pi = std::f64::consts::PI;
+        let mut x = [5.0, 20.0, pi + 0.5];
+        g.wrap(&mut x);
+        assert_eq!(x[..2], [5.0, 20.0]);
+        assert!((x[2] - (-pi + 0.5)).abs() < 1e-12, "{x:?}");
+        let mut at_hi = [0.0, 10.0, pi];
+        g.wrap(&mut at_hi);
+        assert!((at_hi[2] + pi).abs() < 1e-12);
+        let mut far = [200.0, -5.0, -7.0 * pi + 0.25];
+        g.wrap(&mut far);
+        assert_eq!(far[..2], [200.0, -5.0]);
+        assert!((far[2] - (-pi + 0.25)).abs() < 1e-9, "{far:?}");
     }
 
     #[test]

@@ -53,12 +53,40 @@ impl ControlAffine for Mode {
     }
 }
 
-/// A transition `from -> to`, taken when the state enters `guard`.
+/// A transition `from -> to`, taken when the state enters `guard`; the state then jumps to
+/// `reset(x)` (the identity when there is none).
 #[derive(Debug, Clone)]
 pub struct Transition {
     pub from: usize,
     pub to: usize,
     pub guard: ImplicitSet,
+    /// `x+ = R(x)`: one expression of the state before the switch per state.
+    pub reset: Option<Vec<Expr>>,
+}
+
+impl Transition {
+    /// The state after the switch from `x`, periodic components wrapped into `grid`'s range.
+    pub fn land(&self, grid: &Grid, x: &[f64], out: &mut [f64]) {
+        match &self.reset {
+            None => out.copy_from_slice(x),
+            Some(r) => {
+                for (o, e) in out.iter_mut().zip(r) {
+                    *o = e.eval(x);
+                }
+            }
+        }
+        grid.wrap(out);
+    }
+}
+
+/// What each transition's refinement is solved against (docs/contract.md, `semantics`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Semantics {
+    /// The next mode's certified set `C*_q'`, in reverse topological order or, with cycles, in
+    /// rounds to the greatest fixed point.
+    Chained,
+    /// The next mode's local set `C_q'`: Algorithm 1 as published.
+    Paper,
 }
 
 /// A validated, compiled hybrid automaton.
@@ -71,6 +99,7 @@ pub struct Automaton {
     pub modes: Vec<Mode>,
     pub transitions: Vec<Transition>,
     pub global_cbf: Option<Expr>,
+    pub semantics: Semantics,
     pub grid: Grid,
     pub solver: SolverConfig,
     pub units: BTreeMap<String, String>,

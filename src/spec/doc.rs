@@ -27,6 +27,10 @@ pub struct SpecDoc {
     pub transitions: Vec<TransitionDoc>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub global_cbf: Option<String>,
+    /// What each transition is refined against (docs/contract.md, "The spec"). Left out of the
+    /// canonical form when it is the default, so a spec that does not name it keeps its id.
+    #[serde(default, skip_serializing_if = "SemanticsDoc::is_default")]
+    pub semantics: SemanticsDoc,
     pub grid: GridDoc,
     #[serde(default)]
     pub solver: SolverDoc,
@@ -63,6 +67,33 @@ pub struct TransitionDoc {
     pub to: String,
     /// A SET (string, all, any, not, box); parsed during validation so that errors carry paths.
     pub guard: Value,
+    /// The state after the switch as n expressions of the state before it (default: the identity).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reset: Option<Vec<String>>,
+}
+
+/// `semantics`: `chained` refines each transition against the next mode's certified set `C*_q'`
+/// (cycles iterated to a fixed point); `paper` against its local set `C_q'`, as Algorithm 1.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SemanticsDoc {
+    #[default]
+    Chained,
+    Paper,
+}
+
+impl SemanticsDoc {
+    fn is_default(&self) -> bool {
+        *self == SemanticsDoc::Chained
+    }
+
+    /// The name on the wire.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SemanticsDoc::Chained => "chained",
+            SemanticsDoc::Paper => "paper",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

@@ -1,9 +1,10 @@
 //! The transitions of a spec checked and compiled: both ends name distinct modes, each pair is
-//! given once, and the guard is a SET (an expression, `all`, `any`, `not` or `box`) over the
-//! states.
+//! given once, the guard is a SET (an expression, `all`, `any`, `not` or `box`) over the states,
+//! and a reset, where there is one, is one expression of the states per state, finite at every
+//! node of the grid.
 //!
-//! Owns: the transition checks and the parse of SETs into `ImplicitSet`s, with a JSON path on
-//! every error. It must not evaluate a set on the grid: `sets` does.
+//! Owns: the transition checks, the parse of SETs into `ImplicitSet`s and the resets' check on
+//! the grid, with a JSON path on every error. It must not evaluate a set on the grid: `sets` does.
 
 use std::collections::HashSet;
 
@@ -13,6 +14,8 @@ use super::automaton::{Mode, Transition};
 use super::compile::Compiler;
 use super::doc::SpecDoc;
 use super::error::{escape_pointer, SpecError, SpecErrorKind};
+use crate::expr::Expr;
+use crate::grid::{Grid, MAX_AXES};
 use crate::sets::ImplicitSet;
 
 /// Every transition of `doc` between the compiled `modes`, guards nested at most `max_set_depth`
@@ -57,9 +60,54 @@ pub(super) fn compile_transitions(
             ));
         }
         let guard = parse_set(&td.guard, &format!("{base}/guard"), compiler, n, 1, max_set_depth)?;
-        transitions.push(Transition { from, to, guard });
+        let reset = td.reset.as_ref().map(|r| compile_reset(r, &format!("{base}/reset"), compiler, n)).transpose()?;
+        transitions.push(Transition { from, to, guard, reset });
     }
     Ok(transitions)
+}
+
+/// A reset: `n` expressions of the states and params (a control has no value at a switch).
+fn compile_reset(exprs: &[String], path: &str, compiler: &Compiler, n: usize) -> Result<Vec<Expr>, SpecError> {
+    if exprs.len() != n {
+        return Err(SpecError::new(
+            SpecErrorKind::Dimension,
+            path,
+            format!("a reset needs {n} expressions (the state after the switch, one per state), got {}", exprs.len()),
+        ));
+    }
+    let states_only = Compiler { scope: compiler.scope, limits: compiler.limits, controls: &[] };
+    exprs.iter().enumerate().map(|(i, e)| states_only.compile(e, &format!("{path}/{i}"), "a reset")).collect()
+}
+
+/// Every reset is finite at every node of `grid`: the synthesis reads the next mode's sets at
+/// `R(x)` on the whole grid.
+pub(super) fn check_resets_on_grid(transitions: &[Transition], grid: &Grid) -> Result<(), SpecError> {
+    use rayon::prelude::*;
+    let n = grid.ndim();
+    for (k, t) in transitions.iter().enumerate() {
+        let Some(reset) = &t.reset else { continue };
+        for (i, e) in reset.iter().enumerate() {
+            let bad = (0..grid.len()).into_par_iter().find_first(|&node| {
+                let mut x = [0f64; MAX_AXES];
+                grid.point(node, &mut x[..n]);
+                !e.eval(&x[..n]).is_finite()
+            });
+            if let Some(node) = bad {
+                let mut x = vec![0f64; n];
+                grid.point(node, &mut x);
+                return Err(SpecError::new(
+                    SpecErrorKind::NonFinite,
+                    format!("/transitions/{k}/reset/{i}"),
+                    format!(
+                        "the reset `{}` is not finite at the grid node {x:?} (it gives {})",
+                        e.source(),
+                        e.eval(&x)
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 fn parse_set(

@@ -1,19 +1,21 @@
 //! `Automaton::validate`: a parsed spec checked and compiled, part by part, in a fixed order (so
 //! that a spec with several faults always gets the same first error): sizes, names and
-//! identifiers, params, mode names, the modes (`modes`), the transitions and their guards
-//! (`transitions`), the global CBF, the grid, the solver settings and the units.
+//! identifiers, params, mode names, the modes (`modes`), the transitions, their guards and resets
+//! (`transitions`), the global CBF, the grid, the resets on the grid, the solver settings and the
+//! units.
 //!
 //! Owns: the checks of the spec as a whole and of its grid, solver and units, and the order of
-//! all checks. It must not compute anything on the grid beyond building the lattice.
+//! all checks. It must not compute anything on the grid beyond building the lattice and asking
+//! `transitions` whether every reset is finite on it.
 
 use std::collections::HashSet;
 
-use super::automaton::{Automaton, Mode, Transition};
+use super::automaton::{Automaton, Mode, Semantics, Transition};
 use super::compile::{check_identifier, Compiler};
-use super::doc::{AccuracyDoc, SolverDoc, SpecDoc};
+use super::doc::{AccuracyDoc, SemanticsDoc, SolverDoc, SpecDoc};
 use super::error::{escape_pointer, SpecError, SpecErrorKind as K, SpecLimits};
 use super::modes::compile_modes;
-use super::transitions::compile_transitions;
+use super::transitions::{check_resets_on_grid, compile_transitions};
 use crate::expr::{Expr, Scope};
 use crate::grid::{Axis, Grid, GridError, MAX_AXES};
 use crate::human::human_bytes;
@@ -38,6 +40,7 @@ impl Automaton {
         let transitions = compile_transitions(&doc, &modes, &compiler, limits.max_set_depth)?;
         let global_cbf = compile_global_cbf(&doc, &compiler)?;
         let grid = build_grid(&doc, limits)?;
+        check_resets_on_grid(&transitions, &grid)?;
         check_total_points(&modes, &transitions, &grid, limits)?;
         let solver = solver_config(&doc.solver)?;
         check_units(&doc)?;
@@ -50,6 +53,10 @@ impl Automaton {
             modes,
             transitions,
             global_cbf,
+            semantics: match doc.semantics {
+                SemanticsDoc::Chained => Semantics::Chained,
+                SemanticsDoc::Paper => Semantics::Paper,
+            },
             grid,
             solver,
             units: doc.units.clone(),

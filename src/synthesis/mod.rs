@@ -6,10 +6,13 @@
 //! is a pure function of the automaton: no storage, no HTTP, no threads beyond rayon.
 //!
 //! The parts: `grids` (names and containers), `report` (the report's shape), `theorem2` (the
-//! checks); this file runs the solves in order.
+//! checks), `chain` (step 2 under either semantics: the order, the rounds of a cycle), `landing`
+//! (the next mode's set read where a reset lands); this file runs the steps in order.
 
 mod certificate;
+pub mod chain;
 mod grids;
+pub mod landing;
 mod repair;
 mod report;
 pub mod reserve;
@@ -26,15 +29,14 @@ use serde::Serialize;
 use thiserror::Error;
 
 use crate::grid::{Grid, MAX_AXES};
-use crate::levelset::{ControlAffine, SolveError, SolveReport};
-use crate::sets::min_grids;
-use crate::spec::{Automaton, Mode};
+use crate::levelset::{ControlAffine, SolveError};
+use crate::spec::{Automaton, Mode, Semantics};
 use solve::{run_solve, ProgressTracker};
 
 pub use grids::{GridKey, GridKind, ModeGrids, Synthesis, TransitionGrids};
 pub use report::{
-    FeasibilityCheck, GuardCheck, ModeReport, NonEmptyCheck, SetVolume, SolveSummary, SwitchCheck, SynthesisReport,
-    TheoremChecks, TransitionReport,
+    ChainReport, FeasibilityCheck, GuardCheck, ModeReport, NonEmptyCheck, RoundReport, SetVolume, SignChanges,
+    SolveSummary, SwitchCheck, SynthesisReport, TheoremChecks, TransitionReport,
 };
 
 /// Why a synthesis could not be completed.
@@ -69,7 +71,9 @@ pub fn synthesize(
     let started = Instant::now();
     let grid = &aut.grid;
     let refine_count = aut.modes.iter().filter(|m| m.refine_cbf).count();
-    let total_solves = (refine_count + aut.transitions.len()).max(1);
+    // A cyclic automaton's later rounds are counted as one more round's worth of solves.
+    let rounds_counted = if chain::iterates(aut) { 2 } else { 1 };
+    let total_solves = (refine_count + rounds_counted * aut.transitions.len()).max(1);
     let tracker = ProgressTracker { total: total_solves, done: Mutex::new(vec![0.0; total_solves]) };
 
     // Dynamics must be finite everywhere on the grid before anything is solved.
@@ -120,89 +124,39 @@ pub fn synthesize(
         local_repairs[q] = Some(repair::repair(grid, mode, &mut grids, &|_| false));
     }
 
-    // Step 2: every transition, in parallel where cores allow.
+    // Step 2: every transition, against the next mode's local set (paper) or certified set
+    // (chained), in parallel where the order allows.
     let guards: Vec<Vec<f32>> = aut.transitions.iter().map(|t| t.guard.sample(grid)).collect();
     for (k, g) in guards.iter().enumerate() {
         check_finite(grid, g, &aut.modes[aut.transitions[k].from].name, "the guard")?;
     }
-    let results: Vec<Result<(TransitionGrids, SolveReport), SynthesisError>> = {
-        use rayon::prelude::*;
-        (0..aut.transitions.len())
-            .into_par_iter()
-            .map(|k| {
-                let t = &aut.transitions[k];
-                let h_q = &modes[t.from].local;
-                let h_next = &modes[t.to].local;
-                let guard = &guards[k];
-                let sets = switching::switching_sets(h_q, h_next, guard);
-                let l = sets.target;
-                let initial = min_grids(h_q, &l);
-                let stage = format!("refine {}-{}", aut.modes[t.from].name, aut.modes[t.to].name);
-                let (refined, report) = run_solve(
-                    aut,
-                    &aut.modes[t.from],
-                    &initial,
-                    &l,
-                    &stage,
-                    refine_count + k,
-                    &tracker,
-                    on_progress,
-                    cancel,
-                )?;
-                let (safe_switching, unsafe_switching) = (sets.safe_switching, sets.unsafe_switching);
-                let back_unsafe = Vec::new();
-                Ok((TransitionGrids { refined, safe_switching, unsafe_switching, back_unsafe }, report))
-            })
-            .collect()
-    };
-    let mut transitions = Vec::with_capacity(results.len());
-    let mut solves = Vec::with_capacity(results.len());
-    for r in results {
-        let (g, rep) = r?;
-        transitions.push(g);
-        solves.push(rep);
+    let step2 = chain::Step2 {
+        aut,
+        modes: &modes,
+        guards: &guards,
+        first_slot: refine_count,
+        tracker: &tracker,
+        on_progress,
+        cancel,
     }
-
-    // Each mode's refined CBFs are certified together, as the filter enforces them; then
-    // `back_unsafe` from the certified grids.
-    let mut safe_repairs: Vec<Option<repair::RepairSummary>> = vec![None; aut.modes.len()];
-    for (q, mode) in aut.modes.iter().enumerate() {
-        let outgoing: Vec<usize> = aut.outgoing(q).collect();
-        if outgoing.is_empty() {
-            continue;
-        }
-        let mut taken: Vec<Vec<f32>> = outgoing.iter().map(|&k| std::mem::take(&mut transitions[k].refined)).collect();
-        {
-            let mut grids: Vec<repair::RepairGrid<'_>> = taken
-                .iter_mut()
-                .zip(&outgoing)
-                .map(|(values, &k)| repair::RepairGrid { values, breaks: Some(&guards[k][..]) })
-                .collect();
-            let switched = |x: &[f64]| outgoing.iter().any(|&k| aut.transitions[k].guard.value(x) >= 0.0);
-            safe_repairs[q] = Some(repair::repair(grid, mode, &mut grids, &switched));
-        }
-        for (values, &k) in taken.into_iter().zip(&outgoing) {
-            transitions[k].refined = values;
-        }
+    .run()?;
+    let (mut transitions, solves, safe_repairs) = (step2.transitions, step2.solves, step2.repairs);
+    for (mode_grids, safe) in modes.iter_mut().zip(step2.safe) {
+        mode_grids.safe = safe;
     }
+    // `back_unsafe` from the certified (repaired) grids.
     for (k, t) in aut.transitions.iter().enumerate() {
         transitions[k].back_unsafe = switching::back_unsafe(&modes[t.from].local, &transitions[k].refined);
     }
 
-    // C*_q: the pointwise minimum of the refined CBFs of q's outgoing transitions.
-    for (q, mode_grids) in modes.iter_mut().enumerate() {
-        let mut safe: Option<Vec<f32>> = None;
-        for k in aut.outgoing(q) {
-            safe = Some(match safe {
-                None => transitions[k].refined.clone(),
-                Some(s) => min_grids(&s, &transitions[k].refined),
-            });
-        }
-        mode_grids.safe = safe.unwrap_or_else(|| mode_grids.local.clone());
-    }
-
-    let theorem2 = theorem2::theorem2_checks(aut, &modes, &transitions, &guards);
+    let landings = chain::landings(aut, &modes);
+    let theorem2 = theorem2::theorem2_checks(aut, &modes, &transitions, &guards, &landings);
     let report = SynthesisReport {
+        semantics: match aut.semantics {
+            Semantics::Chained => "chained".into(),
+            Semantics::Paper => "paper".into(),
+        },
+        chain: step2.chain,
         grid_points: grid.len(),
         shape: grid.shape().to_vec(),
         modes: aut

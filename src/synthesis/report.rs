@@ -175,12 +175,54 @@ pub struct TheoremChecks {
     pub guard_invariant: Vec<GuardCheck>,
 }
 
+/// How many nodes of one mode's `C*_q` changed sign in a round.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SignChanges {
+    pub mode: String,
+    pub count: usize,
+}
+
+/// One round of the fixed point of a cyclic automaton.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RoundReport {
+    pub round: usize,
+    /// The transitions solved in this round (`dry-ice`), all of them in the first.
+    pub solved: Vec<String>,
+    /// Per mode with transitions: the nodes of `C*_q` whose sign this round changed.
+    pub sign_changes: Vec<SignChanges>,
+    pub total_sign_changes: usize,
+}
+
+/// How chained semantics solved the transitions: in an order (no cycle) or in rounds.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ChainReport {
+    /// True when the transitions form a cycle (then `rounds`), false for an `order`.
+    pub cyclic: bool,
+    /// Without cycles: the transitions in reverse topological order, in waves solved in parallel.
+    pub order: Vec<Vec<String>>,
+    /// With cycles: the rounds, from `C*_q = C_q` to the fixed point.
+    pub rounds: Vec<RoundReport>,
+    /// Whether the sets reached the fixed point (false only when the rounds ran out).
+    pub fixed_point: bool,
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct SynthesisReport {
+    /// `chained` or `paper`: what each transition was refined against.
+    #[serde(default = "paper")]
+    pub semantics: String,
+    /// For chained semantics: the order or the rounds.
+    #[serde(default)]
+    pub chain: Option<ChainReport>,
     pub grid_points: usize,
     pub shape: Vec<usize>,
     pub modes: Vec<ModeReport>,
     pub transitions: Vec<TransitionReport>,
     pub theorem2: TheoremChecks,
     pub seconds: f64,
+}
+
+/// A report stored before `semantics` existed was computed as the paper's Algorithm 1.
+fn paper() -> String {
+    "paper".into()
 }

@@ -1,5 +1,6 @@
 //! The three conditions of Theorem 2, checked on the grids a synthesis computed: every `C*_q` is
-//! non-empty; every transition can be taken safely (or is never reached from `C*_q`); from every
+//! non-empty; every transition can be taken safely, landing in `C*_q'` after its reset (or is
+//! never reached from `C*_q`); from every
 //! state of `C*_q` some admissible control meets every constraint the filter enforces there.
 //!
 //! Owns: the checks and their counts. It must not change a grid.
@@ -18,6 +19,7 @@ pub(super) fn theorem2_checks(
     modes: &[ModeGrids],
     transitions: &[TransitionGrids],
     guards: &[Vec<f32>],
+    landings: &[std::borrow::Cow<[f32]>],
 ) -> TheoremChecks {
     let nonempty: Vec<NonEmptyCheck> = aut
         .modes
@@ -33,7 +35,8 @@ pub(super) fn theorem2_checks(
         .iter()
         .enumerate()
         .map(|(k, t)| {
-            let (sq, sn, g) = (&modes[t.from].safe, &modes[t.to].safe, &guards[k]);
+            // The next set where the switch lands (`C*_q'(R(x))`; `C*_q'` itself without a reset).
+            let (sq, sn, g) = (&modes[t.from].safe, &landings[k], &guards[k]);
             let mut both = 0;
             let mut from = 0;
             for i in 0..g.len() {
