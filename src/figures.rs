@@ -5,12 +5,13 @@
 //! name the offending query parameter; and the composition of the figures from `plot`'s
 //! primitives: a slice of several grids (`slice`) and a simulation (`simulation`: the trajectory
 //! and the unfiltered nominal run over the sets of the modes it visits, then states, control and
-//! active CBF against time), both over the automaton's regions (`backdrop`: where each mode's
+//! active CBF against time, broken where a reset jumps or a periodic state wraps: `jumps`), both over the automaton's regions (`backdrop`: where each mode's
 //! guard holds, where the constraint is violated) and cut where the switch happens (`slicing`).
 //! The HTTP routes, the command line and `hycbf demo` all draw through here. It must not do I/O:
 //! callers load the grids and run the simulations.
 
 mod backdrop;
+mod jumps;
 mod simulation;
 mod slice;
 mod slicing;

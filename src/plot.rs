@@ -43,6 +43,16 @@ const PALETTE: [RGBColor; 8] = [
     RGBColor(0, 0, 0),
 ];
 
+/// `points` cut into the pieces between its non-finite points: a curve lifts the pen there (a
+/// jump at a reset, a wrap of a periodic state).
+pub fn pieces(points: &[(f64, f64)]) -> Vec<Vec<(f64, f64)>> {
+    points
+        .split(|p| !(p.0.is_finite() && p.1.is_finite()))
+        .filter(|piece| !piece.is_empty())
+        .map(|piece| piece.to_vec())
+        .collect()
+}
+
 /// The colour of layer or series `i`.
 pub fn colour(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]

@@ -3,7 +3,8 @@
 //! Owns: integrating the active mode's dynamics under a filtered nominal controller (RK4 with the
 //! control held over each step), or under the nominal controller alone (no filter: the baseline a
 //! filtered run is compared with), locating guard crossings inside a step by bisection so the switch
-//! happens where the state enters the guard, switching the filter's CBFs with the mode, and the
+//! happens where the state enters the guard, the jump of a reset map at the switch, switching the
+//! filter's CBFs with the mode, periodic states wrapped into their range after every step, and the
 //! metrics a user judges safety by. It must not know about HTTP or storage.
 
 use thiserror::Error;
@@ -75,10 +76,15 @@ pub struct Switch {
     pub t: f64,
     pub from: usize,
     pub to: usize,
+    /// The state before the switch.
     pub state: Vec<f64>,
-    /// Whether the state lay in `Guard ∩ C_q ∩ C_q'` (local CBFs, exact where analytic).
+    /// The state after the switch: `R(state)` (periodic components wrapped), `state` without a
+    /// reset.
+    pub state_after: Vec<f64>,
+    /// Whether the state lay in `Guard ∩ C_q` and landed in `C_q'` (local CBFs, exact where
+    /// analytic; a landing point off the grid is outside).
     pub in_safe_switching_set: bool,
-    /// The next mode's local CBF at the switch.
+    /// The next mode's local CBF at the switch, read after the reset (NaN off the grid).
     pub h_next: f64,
 }
 
@@ -160,6 +166,7 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
     };
     let mut q = sim.mode;
     let mut x = sim.state.clone();
+    aut.grid.wrap(&mut x);
     let mut t = 0.0f64;
     let mut out = FilterOutput::with_controls(m);
     let mut u_nom = vec![0f64; m];
@@ -167,7 +174,7 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
     let tolerances: Vec<f64> = (0..aut.modes.len()).map(|q| violation_tolerance(aut, q)).collect();
 
     // A state already inside a guard switches at once.
-    take_switches(filter, &mut q, &x, t, &mut traj.switches, &mut grad);
+    take_switches(filter, &mut q, &mut x, t, &mut traj.switches, &mut grad);
 
     loop {
         let constraint = aut.modes[q].constraint.as_ref().map(|c| c.eval(&x));
@@ -223,7 +230,11 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
         }
         let h = sim.dt.min(sim.t_end - t);
         let u = out.u.clone();
-        let next = rk4(&aut.modes[q], &x, &u, h);
+        let wrapped = |mut y: Vec<f64>| {
+            aut.grid.wrap(&mut y);
+            y
+        };
+        let next = wrapped(rk4(&aut.modes[q], &x, &u, h));
         // Did the state enter a guard of the active mode during the step?
         let entered = aut.outgoing(q).find(|&k| {
             let g = &aut.transitions[k].guard;
@@ -235,7 +246,7 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
                 let (mut lo, mut hi) = (0.0f64, h);
                 for _ in 0..60 {
                     let mid = 0.5 * (lo + hi);
-                    if guard.value(&rk4(&aut.modes[q], &x, &u, mid)) >= 0.0 {
+                    if guard.value(&wrapped(rk4(&aut.modes[q], &x, &u, mid))) >= 0.0 {
                         hi = mid;
                     } else {
                         lo = mid;
@@ -244,9 +255,9 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
                         break;
                     }
                 }
-                x = rk4(&aut.modes[q], &x, &u, hi);
+                x = wrapped(rk4(&aut.modes[q], &x, &u, hi));
                 t += hi;
-                take_switches(filter, &mut q, &x, t, &mut traj.switches, &mut grad);
+                take_switches(filter, &mut q, &mut x, t, &mut traj.switches, &mut grad);
             }
             None => {
                 x = next;
@@ -263,11 +274,11 @@ pub fn simulate(filter: &SafetyFilter, sim: &Simulation) -> Result<Trajectory, S
 }
 
 /// Switches while the state lies in a guard of the active mode (at most once per mode, to stop
-/// cycles of guards that overlap).
+/// cycles of guards that overlap); each switch applies its reset to `x`.
 fn take_switches(
     filter: &SafetyFilter,
     q: &mut usize,
-    x: &[f64],
+    x: &mut Vec<f64>,
     t: f64,
     switches: &mut Vec<Switch>,
     grad: &mut [f64],
@@ -280,15 +291,19 @@ fn take_switches(
     {
         let tr = &aut.transitions[k];
         let h_from = filter.barrier(filter.local_barrier(tr.from)).barrier.value_grad(x, grad).unwrap_or(f64::NAN);
-        let h_next = filter.barrier(filter.local_barrier(tr.to)).barrier.value_grad(x, grad).unwrap_or(f64::NAN);
+        let mut after = vec![0f64; x.len()];
+        tr.land(&aut.grid, x, &mut after);
+        let h_next = filter.barrier(filter.local_barrier(tr.to)).barrier.value_grad(&after, grad).unwrap_or(f64::NAN);
         switches.push(Switch {
             t,
             from: tr.from,
             to: tr.to,
-            state: x.to_vec(),
+            state: x.clone(),
+            state_after: after.clone(),
             in_safe_switching_set: h_from >= 0.0 && h_next >= 0.0,
             h_next,
         });
+        *x = after;
         *q = tr.to;
         visited[*q] = true;
     }

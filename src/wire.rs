@@ -341,6 +341,9 @@ pub struct SwitchDoc {
     pub from: String,
     pub to: String,
     pub state: Vec<f64>,
+    /// The state after the reset (`state` where the transition has none).
+    #[serde(default)]
+    pub state_after: Vec<f64>,
     pub in_safe_switching_set: bool,
     pub h_next: f64,
 }
@@ -451,6 +454,7 @@ pub fn trajectory_doc(filter: &SafetyFilter, controller: ControllerDoc, t: &Traj
                 from: name(s.from),
                 to: name(s.to),
                 state: s.state.clone(),
+                state_after: s.state_after.clone(),
                 in_safe_switching_set: s.in_safe_switching_set,
                 h_next: s.h_next,
             })

@@ -3,10 +3,11 @@
 //!
 //! Owns: composing `POST .../simulate?format=svg` (and `hycbf simulate --format svg`, and the
 //! demo's per-controller figures): the filtered trajectory beside the unfiltered nominal run in
-//! grey, start and switch points, over the modes' regions, the violated constraint and the grids
+//! grey, start and switch points (and where a reset lands), over the modes' regions, the violated constraint and the grids
 //! given (the safe sets, the unsafe switching sets), all cut where the run switches; then the
 //! three time panels. It must not run simulations or read grids: the caller gives them.
 
+use super::jumps::{jumped, run_points};
 use super::{
     backdrop, check_len, labelled, same_unit, slicing, state_label, visited_modes, FigureError, SimulationPlan,
 };
@@ -33,10 +34,10 @@ fn constraint_outcome(sim: &SimulateResponse) -> String {
 }
 
 /// The unfiltered run as a grey curve, its switches marked on it.
-pub(super) fn unfiltered_curve(sim: &SimulateResponse, (px, py): (usize, usize)) -> Curve {
+pub(super) fn unfiltered_curve(aut: &Automaton, sim: &SimulateResponse, (px, py): (usize, usize)) -> Curve {
     Curve {
         label: "unfiltered nominal run".into(),
-        points: sim.trajectory.x.iter().map(|x| (x[px], x[py])).collect(),
+        points: run_points(aut, sim, &[px, py], |_, x| (x[px], x[py])),
         marks: sim.switches.iter().map(|s| (s.state[px], s.state[py])).collect(),
         colour: Some(UNFILTERED_COLOUR),
         marker: Marker::Cross,
@@ -69,10 +70,10 @@ pub fn simulation_figure(
         .iter()
         .map(|(k, v)| Layer { label: k.file_stem(), values: v, hatched: k.kind == GridKind::UnsafeSwitching })
         .collect();
-    let mut curves: Vec<Curve> = unfiltered.map(|u| unfiltered_curve(u, (px, py))).into_iter().collect();
+    let mut curves: Vec<Curve> = unfiltered.map(|u| unfiltered_curve(aut, u, (px, py))).into_iter().collect();
     curves.push(Curve {
         label: format!("trajectory ({})", controller_name(sim.controller)),
-        points: tr.x.iter().map(|x| (x[px], x[py])).collect(),
+        points: run_points(aut, sim, &[px, py], |_, x| (x[px], x[py])),
         marks: Vec::new(),
         colour: Some(plot::colour(7)),
         marker: Marker::Cross,
@@ -106,6 +107,17 @@ pub fn simulation_figure(
             marker: Marker::Cross,
         });
     }
+    let landings: Vec<(f64, f64)> =
+        sim.switches.iter().filter(|s| jumped(s)).map(|s| (s.state_after[px], s.state_after[py])).collect();
+    if !landings.is_empty() {
+        curves.push(Curve {
+            label: "where a reset lands".into(),
+            points: Vec::new(),
+            marks: landings,
+            colour: Some(SWITCH_COLOUR),
+            marker: Marker::Circle,
+        });
+    }
     let names: Vec<&str> = visited.iter().map(|&q| aut.modes[q].name.as_str()).collect();
     let phase_title = format!(
         "trajectory in the {}–{} plane over the sets of {}",
@@ -131,7 +143,7 @@ pub fn simulation_figure(
     let states: Vec<Series> = (0..aut.states.len())
         .map(|i| Series {
             label: state_label(aut, i),
-            points: tr.t.iter().zip(&tr.x).map(|(&t, x)| (t, x[i])).collect(),
+            points: run_points(aut, sim, &[i], |t, x| (t, x[i])),
             colour: colour(i),
             dashed: false,
         })

@@ -312,7 +312,9 @@ pub fn draw_slice(area: &Area, view: &SliceView) -> Result<(), String> {
     for (k, c) in view.curves.iter().enumerate() {
         let col = c.colour.unwrap_or_else(|| colour(view.layers.len() + k));
         if !c.points.is_empty() {
-            chart.draw_series(LineSeries::new(c.points.clone(), col.stroke_width(2))).map_err(draw_err)?;
+            for piece in super::pieces(&c.points) {
+                chart.draw_series(LineSeries::new(piece, col.stroke_width(2))).map_err(draw_err)?;
+            }
         }
         match c.marker {
             Marker::Cross => chart

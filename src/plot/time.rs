@@ -93,11 +93,12 @@ pub fn draw_time_panel(area: &Area, panel: &TimePanel) -> Result<(), String> {
             .map_err(draw_err)?;
     }
     for s in panel.series {
-        let pts: Vec<(f64, f64)> = s.points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
-        if s.dashed {
-            chart.draw_series(DashedLineSeries::new(pts, 7, 5, s.colour.stroke_width(2))).map_err(draw_err)?;
-        } else {
-            chart.draw_series(LineSeries::new(pts, s.colour.stroke_width(2))).map_err(draw_err)?;
+        for pts in super::pieces(&s.points) {
+            if s.dashed {
+                chart.draw_series(DashedLineSeries::new(pts, 7, 5, s.colour.stroke_width(2))).map_err(draw_err)?;
+            } else {
+                chart.draw_series(LineSeries::new(pts, s.colour.stroke_width(2))).map_err(draw_err)?;
+            }
         }
     }
     Ok(())
