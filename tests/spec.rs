@@ -243,3 +243,38 @@ fn the_content_id_ignores_key_order_and_number_format() {
     });
     assert_eq!(check(&d).unwrap().id(), check(&e).unwrap().id());
 }
+
+#[test]
+fn resets_and_semantics_are_checked_with_their_paths() {
+    let good = acc_with(|v| v["transitions"][0]["reset"] = json!(["p", "0.9 * v", "d"]));
+    let aut = check(&good).unwrap();
+    let mut after = [0.0; 3];
+    aut.transitions[0].land(&aut.grid, &[100.0, 20.0, 50.0], &mut after);
+    assert_eq!(after, [100.0, 18.0, 50.0]);
+    assert_ne!(aut.id(), check(&acc()).unwrap().id(), "a reset changes the content id");
+    expect(acc_with(|v| v["transitions"][0]["reset"] = json!(["p"])), K::Dimension, "/transitions/0/reset");
+    expect(
+        acc_with(|v| v["transitions"][0]["reset"] = json!(["p", "v", "w"])),
+        K::UnknownName,
+        "/transitions/0/reset/2",
+    );
+    expect(
+        acc_with(|v| v["transitions"][0]["reset"] = json!(["p", "v*", "d"])),
+        K::Expression,
+        "/transitions/0/reset/1",
+    );
+    let e = expect(
+        acc_with(|v| v["transitions"][0]["reset"] = json!(["p", "v", "1 / (d - 40)"])),
+        K::NonFinite,
+        "/transitions/0/reset/2",
+    );
+    assert!(e.message.contains("40"), "the message names the node: {}", e.message);
+    expect(acc_with(|v| v["semantics"] = json!("eager")), K::WrongType, "/semantics");
+    // `chained` is the default: naming it keeps the content id; `paper` changes it.
+    let chained = check(&acc_with(|v| v["semantics"] = json!("chained"))).unwrap();
+    assert_eq!(chained.id(), check(&acc()).unwrap().id());
+    assert_eq!(chained.semantics, hycbf::spec::Semantics::Chained);
+    let paper = check(&acc_with(|v| v["semantics"] = json!("paper"))).unwrap();
+    assert_ne!(paper.id(), chained.id());
+    assert_eq!(paper.semantics, hycbf::spec::Semantics::Paper);
+}
