@@ -9,7 +9,7 @@
 
 use std::fmt::Write as _;
 
-use crate::wire::{ControllerDoc, SimulateResponse};
+use crate::wire::{ControllerDoc, SimulateResponse, SwitchDoc};
 
 /// The state a column reports at the switch (the speed), by its index in the automaton's states.
 #[derive(Debug, Clone, PartialEq)]
@@ -51,12 +51,17 @@ struct Column {
     cell: fn(&Row, &SimulateResponse) -> String,
 }
 
+/// The switch a row shows: the first outside the safe switching set, else the first.
+fn shown_switch(res: &SimulateResponse) -> Option<&SwitchDoc> {
+    res.switches.iter().find(|s| !s.in_safe_switching_set).or(res.switches.first())
+}
+
 fn first_switch_state(res: &SimulateResponse) -> Option<&[f64]> {
-    res.switches.first().map(|s| s.state.as_slice())
+    shown_switch(res).map(|s| s.state.as_slice())
 }
 
 const COLUMNS: &[Column] = &[
-    Column { header: "case", width: 8, left: true, means: "the case study", cell: |r, _| r.case.to_string() },
+    Column { header: "case", width: 10, left: true, means: "the case study", cell: |r, _| r.case.to_string() },
     Column {
         header: "controller",
         width: 15,
@@ -84,7 +89,8 @@ const COLUMNS: &[Column] = &[
         header: "speed@sw",
         width: 9,
         left: false,
-        means: "the speed when the mode switched (onto ice, onto wet ground); `-`: no switch",
+        means: "the speed when the mode switched (onto ice, onto wet ground; of several switches, the first \
+                outside S, else the first); `-`: no switch",
         cell: |r, res| match (first_switch_state(res), &r.speed) {
             (Some(x), Some(q)) => x.get(q.axis).map(|v| format!("{v:.2}")).unwrap_or("-".into()),
             _ => "-".into(),
@@ -96,18 +102,19 @@ const COLUMNS: &[Column] = &[
         left: false,
         means: "the next mode's local CBF at the switch: below 0 the switch landed outside C_q', where no \
                 admissible control is guaranteed to keep the next mode safe",
-        cell: |_, res| res.switches.first().map(|s| format!("{:.3}", s.h_next)).unwrap_or("-".into()),
+        cell: |_, res| shown_switch(res).map(|s| format!("{:.3}", s.h_next)).unwrap_or("-".into()),
     },
     Column {
         header: "in S",
         width: 6,
         left: false,
         means: "whether the switch happened in the safe switching set S = Guard ∩ C_q ∩ C_q' (what the \
-                switch-aware CBF is built to ensure)",
-        cell: |_, res| match res.switches.first() {
-            Some(s) if s.in_safe_switching_set => "yes".into(),
-            Some(_) => "no".into(),
-            None => "-".into(),
+                switch-aware CBF is built to ensure); of several switches, how many were",
+        cell: |_, res| match res.switches.as_slice() {
+            [] => "-".into(),
+            [s] if s.in_safe_switching_set => "yes".into(),
+            [_] => "no".into(),
+            all => format!("{}/{}", all.iter().filter(|s| s.in_safe_switching_set).count(), all.len()),
         },
     },
     Column {
@@ -238,7 +245,7 @@ enum Outcome {
 fn outcome(r: &Row) -> Outcome {
     match &r.result {
         None => Outcome::NotRun,
-        Some(res) => Outcome::Ran(res.switches.first().map(|s| s.in_safe_switching_set), res.metrics.violated),
+        Some(res) => Outcome::Ran(shown_switch(res).map(|s| s.in_safe_switching_set), res.metrics.violated),
     }
 }
 
@@ -279,12 +286,16 @@ fn clause(o: Outcome, members: &[&Row]) -> String {
 fn details(r: &Row) -> String {
     let Some(res) = &r.result else { return String::new() };
     let mut parts = Vec::new();
-    if let Some(sw) = res.switches.first() {
+    if let Some(sw) = shown_switch(res) {
+        let which = match res.switches.iter().position(|s| std::ptr::eq(s, sw)) {
+            Some(k) if res.switches.len() > 1 => format!(" {} of {}", k + 1, res.switches.len()),
+            _ => String::new(),
+        };
         let speed = r.speed.as_ref().and_then(|q| sw.state.get(q.axis).map(|v| (q, v))).map(|(q, v)| {
             let unit = q.unit.as_deref().map(|u| format!(" {u}")).unwrap_or_default();
             format!("{} = {v:.2}{unit}, ", q.name)
         });
-        parts.push(format!("{}h_next = {:.2} at the switch", speed.unwrap_or_default(), sw.h_next));
+        parts.push(format!("{}h_next = {:.2} at the switch{which}", speed.unwrap_or_default(), sw.h_next));
     }
     match res.metrics.min_constraint {
         Some(c) if res.metrics.violated => parts.push(format!("c(x) down to {c:.2}")),
@@ -314,6 +325,7 @@ mod tests {
                 from: "dry".into(),
                 to: "ice".into(),
                 state: vec![100.0, v, 40.0],
+                state_after: vec![100.0, v, 40.0],
                 in_safe_switching_set: inside,
                 h_next,
             });
@@ -340,10 +352,10 @@ mod tests {
         let t = table(&rows);
         let lines: Vec<&str> = t.lines().collect();
         assert_eq!(lines.len(), 4, "{t}");
-        assert!(lines[0].starts_with("case     controller") && lines[0].ends_with("t goal [s]"), "{t}");
+        assert!(lines[0].starts_with("case       controller") && lines[0].ends_with("t goal [s]"), "{t}");
         assert!(lines[1].contains("5.390") && lines[1].contains("18.08") && lines[1].contains("yes"), "{t}");
         assert!(lines[2].contains("YES") && lines[2].contains("-3.250") && lines[2].contains("not reached"), "{t}");
-        assert!(lines[3].starts_with("dubins   global") && lines[3].ends_with("no global CBF"), "{t}");
+        assert!(lines[3].starts_with("dubins     global") && lines[3].ends_with("no global CBF"), "{t}");
         let legend = legend();
         assert_eq!(legend.lines().count(), COLUMNS.len() + 1, "{legend}");
         for c in COLUMNS {

@@ -1,7 +1,9 @@
-//! `hycbf demo`: the paper's two case studies end to end.
+//! `hycbf demo`: the paper's two case studies end to end, and a third beyond the paper.
 //!
 //! Owns: the case studies (`CASES`: adaptive cruise control from dry road onto ice, and the
-//! extended Dubins car from dry onto wet ground, each with the scenario of the paper's figures),
+//! extended Dubins car from dry onto wet ground, each with the scenario of the paper's figures;
+//! the ring road of asphalt, gravel and ice, a cycle, under chained semantics and under the
+//! paper's, where the paper's crashes at the second switch),
 //! running the three controllers from each scenario, the figures and the reports it writes, and
 //! the text it prints. Synthesis and storage come from the library and the store, the table and
 //! its wording from `comparison`; this module only orchestrates. A new case study is one entry of
@@ -24,6 +26,40 @@ use crate::wire::{self, ControllerDoc, SimulateRequest, SimulateResponse};
 pub const ACC_SPEC: &str = crate::examples::ACC;
 /// The Dubins example (`crate::examples::DUBINS`).
 pub const DUBINS_SPEC: &str = crate::examples::DUBINS;
+/// The ring road (`crate::examples::RING`).
+pub const RING_SPEC: &str = crate::examples::RING;
+
+/// The ring road under the paper's semantics (Algorithm 1: each transition against the next
+/// mode's local set), for the comparison.
+pub fn ring_paper_spec() -> String {
+    with_semantics(RING_SPEC, "paper")
+}
+
+/// `spec` with its `semantics` set.
+fn with_semantics(spec: &str, semantics: &str) -> String {
+    match serde_json::from_str::<serde_json::Value>(spec) {
+        Ok(mut doc) => {
+            doc["semantics"] = semantics.into();
+            doc.to_string()
+        }
+        Err(_) => spec.to_string(),
+    }
+}
+
+/// The ring scenario: on asphalt at 28 m/s, nominally cruising at 28 m/s all the way round. The
+/// gravel (from s = 200 m, entered 10% slower) allows 20 m/s and the ice (from s = 240 m) 10 m/s;
+/// 25 s is more than a lap: four switches.
+pub fn ring_scenario(controller: ControllerDoc) -> SimulateRequest {
+    SimulateRequest {
+        mode: "asphalt".into(),
+        state: vec![20.0, 28.0],
+        controller,
+        nominal: vec!["2*(28 - v)".into()],
+        dt: 0.05,
+        t_end: 25.0,
+        stop: None,
+    }
+}
 
 /// The ACC scenario: on dry road at p = 0, faster than the lead car, nominally cruising to 30 m/s;
 /// ice from p = 100 m. Stops at p = 150 m.
@@ -72,7 +108,23 @@ pub struct Case {
     pub speed: &'static str,
     /// The scenario in words, as the dashboard shows it beside the start it fills in.
     pub scenario_words: &'static str,
+    /// The spec's `semantics` replaced (`"paper"`), or as written.
+    pub semantics: Option<&'static str>,
 }
+
+impl Case {
+    /// The case's automaton: its spec, with `semantics` where the case sets it.
+    pub fn automaton(&self) -> Result<Automaton, crate::spec::SpecError> {
+        match self.semantics {
+            None => Automaton::from_json(self.spec.as_bytes()),
+            Some(s) => Automaton::from_json(with_semantics(self.spec, s).as_bytes()),
+        }
+    }
+}
+
+const RING_WORDS: &str = "On asphalt at s = 20 m, 28 m/s, nominally cruising at 28 m/s round the 300 m ring: gravel \
+                          from s = 200 m (entered 10% slower, grip for 20 m/s), ice from s = 240 m (10 m/s), then \
+                          asphalt again; 25 s is more than a lap.";
 
 /// The case studies, in the order the demo runs them.
 pub const CASES: &[Case] = &[
@@ -85,6 +137,7 @@ pub const CASES: &[Case] = &[
         speed: "v",
         scenario_words: "On dry road at p = 0 m, 22 m/s, 85 m behind the lead car, nominally speeding up to 30 m/s; \
                          ice from p = 100 m; the run stops at p = 150 m.",
+        semantics: None,
     },
     Case {
         name: "dubins",
@@ -96,6 +149,27 @@ pub const CASES: &[Case] = &[
         scenario_words: "On dry ground at (7, 10) between the obstacles at 3.9 m/s, heading down towards the wet \
                          ground (x >= 8) and the second obstacle, nominally steering for (18, 5) at 3 m/s; the run \
                          stops at x = 16.",
+        semantics: None,
+    },
+    Case {
+        name: "ring",
+        title: "a ring road of asphalt, gravel and ice (a cycle), chained semantics",
+        spec: RING_SPEC,
+        scenario: ring_scenario,
+        plane: (0, 1),
+        speed: "v",
+        scenario_words: RING_WORDS,
+        semantics: None,
+    },
+    Case {
+        name: "ring-paper",
+        title: "the same ring road under the paper's semantics (Algorithm 1)",
+        spec: RING_SPEC,
+        scenario: ring_scenario,
+        plane: (0, 1),
+        speed: "v",
+        scenario_words: RING_WORDS,
+        semantics: Some("paper"),
     },
 ];
 
@@ -107,7 +181,7 @@ pub fn scenarios_json() -> String {
     let list: Vec<serde_json::Value> = CASES
         .iter()
         .filter_map(|c| {
-            let aut = Automaton::from_json(c.spec.as_bytes()).ok()?;
+            let aut = c.automaton().ok()?;
             Some(serde_json::json!({
                 "case": c.name,
                 "name": aut.name,
@@ -194,6 +268,10 @@ pub fn figures(
     if aut.modes.len() > 1 {
         keys.push(GridKey::mode(&aut.modes[1].name, GridKind::Local));
     }
+    if aut.modes.len() > 2 {
+        // A chain: the next mode's certified set too, which the first must land in.
+        keys.push(GridKey::mode(&aut.modes[1].name, GridKind::Safe));
+    }
     if let Some(t) = aut.transitions.first() {
         keys.push(GridKey::transition(&aut.modes[t.from].name, &aut.modes[t.to].name, GridKind::UnsafeSwitching));
     }
@@ -220,7 +298,7 @@ pub fn figures(
             colour: Some(plot::UNFILTERED_COLOUR),
             ..Curve::line(
                 "unfiltered nominal",
-                u.trajectory.x.iter().map(|x| (x[plane.0], x[plane.1])).collect(),
+                figures::run_points(aut, u, &[plane.0, plane.1], |_, x| (x[plane.0], x[plane.1])),
                 u.switches.iter().map(|s| (s.state[plane.0], s.state[plane.1])).collect(),
             )
         })
@@ -231,7 +309,7 @@ pub fn figures(
             colour: Some(controller_colour(r.controller)),
             ..Curve::line(
                 controller_name(r.controller),
-                res.trajectory.x.iter().map(|x| (x[plane.0], x[plane.1])).collect(),
+                figures::run_points(aut, res, &[plane.0, plane.1], |_, x| (x[plane.0], x[plane.1])),
                 res.switches.iter().map(|s| (s.state[plane.0], s.state[plane.1])).collect(),
             )
         })
@@ -249,7 +327,12 @@ pub fn figures(
         same_scale: figures::same_unit(aut, plane.0, plane.1),
     };
     let at = if when.is_empty() { String::new() } else { format!("{when} of the switch-aware run: ") };
-    let subtitle = format!("sets sliced at {at}{}; crosses mark the switches", choice.describe(aut));
+    let fixed = choice.describe(aut);
+    let subtitle = if fixed.is_empty() {
+        "crosses mark the switches".to_string()
+    } else {
+        format!("sets sliced at {at}{fixed}; crosses mark the switches")
+    };
     let title = format!("{case}: trajectories over the sets");
     write(format!("{case}-phase.svg"), plot::slice_svg(&title, &subtitle, &view, (900, 680))?)?;
 
@@ -270,11 +353,16 @@ pub fn figures(
         write(format!("{case}-{}.svg", controller_name(r.controller)), svg)?;
     }
 
-    // Constraint against time, the band where it is violated, switch times marked.
+    // Constraint (of the mode in force) against time, the band where it is violated, switch
+    // times marked.
     if let Some(c) = aut.modes[0].constraint.as_ref() {
+        let constraint =
+            |mode: &str| aut.modes.iter().find(|m| m.name == mode).and_then(|m| m.constraint.as_ref()).unwrap_or(c);
         let along = |res: &SimulateResponse| -> Vec<(f64, f64)> {
-            res.trajectory.t.iter().zip(&res.trajectory.x).map(|(&t, x)| (t, c.eval(x))).collect()
+            let tr = &res.trajectory;
+            tr.t.iter().zip(&tr.x).zip(&tr.mode).map(|((&t, x), q)| (t, constraint(q).eval(x))).collect()
         };
+        let same = aut.modes.iter().all(|m| m.constraint.as_ref().is_none_or(|d| d.source() == c.source()));
         let mut series: Vec<Series> = unfiltered
             .map(|u| Series {
                 label: "unfiltered nominal".into(),
@@ -303,7 +391,11 @@ pub fn figures(
             negative: Some("constraint violated (c < 0)"),
         };
         let title = format!("{case}: the safety constraint against time, switches marked");
-        let subtitle = format!("c(x) = {}", c.source());
+        let subtitle = if same {
+            format!("c(x) = {}", c.source())
+        } else {
+            "c(x): the constraint of the mode in force".to_string()
+        };
         write(format!("{case}-constraint.svg"), plot::time_series_svg(&title, &subtitle, &panel, (900, 440))?)?;
     }
     Ok(written)
@@ -319,7 +411,7 @@ pub fn run_with(obtain: &mut dyn FnMut(&Automaton) -> Result<Synthesis, String>,
     let mut files = Vec::new();
     let mut reports = Vec::new();
     for case in CASES {
-        let aut = Automaton::from_json(case.spec.as_bytes()).map_err(|e| format!("{}: {e}", case.name))?;
+        let aut = case.automaton().map_err(|e| format!("{}: {e}", case.name))?;
         let synthesis = obtain(&aut)?;
         let checks = &synthesis.report.theorem2;
         let _ = writeln!(
@@ -338,6 +430,23 @@ pub fn run_with(obtain: &mut dyn FnMut(&Automaton) -> Result<Synthesis, String>,
                 )
             }
         );
+        if let Some(chain) = &synthesis.report.chain {
+            let how = if chain.cyclic {
+                format!("a cycle, fixed point after {} rounds", chain.rounds.len())
+            } else {
+                format!("{} wave(s) of solves", chain.order.len())
+            };
+            let _ = writeln!(text, "  chained semantics ({how})");
+        } else if aut.transitions.len() > 1 {
+            // Theorem 2's switching condition asks for one safe switch; the guard nodes of a C*_q
+            // that land outside the next C*_q' are what decide a second switch.
+            let outside: usize =
+                synthesis.report.theorem2.switching.iter().map(|c| c.safe_from_in_guard - c.safe_both_in_guard).sum();
+            let _ = writeln!(
+                text,
+                "  the paper's semantics: {outside} guard nodes of a C*_q land outside the next mode's C*_q'"
+            );
+        }
         let filter = SafetyFilter::new(aut.clone(), &synthesis);
         let speed = aut.states.iter().position(|s| s == case.speed).map(|axis| Quantity {
             axis,

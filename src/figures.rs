@@ -24,6 +24,7 @@ use crate::synthesis::{GridKey, GridKind, Synthesis};
 use crate::wire::{ControllerDoc, SimulateRequest, SimulateResponse};
 
 pub use backdrop::regions;
+pub use jumps::run_points;
 pub use simulation::simulation_figure;
 pub use slice::slice_figure;
 pub use slicing::{plot_cut, run_cut, Cut, SliceChoice};

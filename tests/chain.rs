@@ -333,3 +333,47 @@ fn a_cyclic_automaton_ends_in_a_reported_fixed_point() {
     assert!(syn.modes[2].safe[early] >= 0.0 && paper.modes[2].safe[early] >= 0.0);
     assert!(syn.report.theorem2.switching.iter().all(|c| c.holds), "{:?}", syn.report.theorem2.switching);
 }
+
+/// The ring road of `hycbf demo` (asphalt, gravel entered 10% slower, ice, round again) from its
+/// scenario: under chained semantics the switch-aware filter goes round more than once and lands
+/// in a safe switching set every time; under the paper's semantics it lands on gravel inside
+/// `C_gravel` but outside `C*_gravel`, cannot slow down to the ice's limit in time and crashes at
+/// the second switch.
+#[test]
+fn a_closed_loop_through_the_ring_is_safe_under_chained_semantics_and_crashes_at_the_second_switch_under_the_papers() {
+    use hycbf::demo::{ring_paper_spec, ring_scenario, RING_SPEC};
+    use hycbf::wire::{self, ControllerDoc};
+    use hycbf::SafetyFilter;
+    let run = |spec: &str| {
+        let aut = Automaton::from_json(spec.as_bytes()).unwrap();
+        let syn = synthesize(&aut, &|_| {}, &AtomicBool::new(false)).unwrap();
+        let filter = SafetyFilter::new(aut, &syn);
+        (wire::simulate(&filter, &ring_scenario(ControllerDoc::SwitchAware)).unwrap(), syn)
+    };
+    let (chained, syn) = run(RING_SPEC);
+    let (paper, _) = run(&ring_paper_spec());
+    for (name, r) in [("chained", &chained), ("paper", &paper)] {
+        println!(
+            "{name}: violated {} infeasible {} min c {:?}",
+            r.metrics.violated, r.metrics.infeasible_steps, r.metrics.min_constraint
+        );
+        for s in &r.switches {
+            println!(
+                "  t {:.2} {} -> {} at {:?} to {:?}: h_next {:.3} in S {}",
+                s.t, s.from, s.to, s.state, s.state_after, s.h_next, s.in_safe_switching_set
+            );
+        }
+    }
+    println!("{}", serde_json::to_string(&syn.report.chain).unwrap());
+    assert!(chained.switches.len() >= 3, "{:?}", chained.switches);
+    assert!(!chained.metrics.violated && chained.metrics.infeasible_steps == 0);
+    assert!(chained.switches.iter().all(|s| s.in_safe_switching_set));
+    // The reset: gravel is entered 10% slower.
+    let first = &chained.switches[0];
+    assert!((first.state_after[1] - 0.9 * first.state[1]).abs() < 1e-9);
+    assert!(paper.switches.len() >= 2 && paper.switches[0].in_safe_switching_set);
+    assert!(!paper.switches[1].in_safe_switching_set, "the paper's semantics must fail at the second switch");
+    assert!(paper.metrics.violated);
+    assert!(syn.report.chain.as_ref().is_some_and(|c| c.cyclic && c.fixed_point));
+    assert!(syn.report.theorem2.holds, "{:?}", syn.report.theorem2);
+}

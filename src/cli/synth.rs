@@ -130,7 +130,7 @@ pub(super) async fn demo(db: &StoreLocation, out: &Path) -> Result<(), CliError>
     );
     let mut stored = Vec::new();
     for (k, case) in cases.iter().enumerate() {
-        let aut = Automaton::from_json(case.spec.as_bytes()).map_err(|e| CliError::Failed(e.to_string()))?;
+        let aut = case.automaton().map_err(|e| CliError::Failed(e.to_string()))?;
         eprintln!(
             "[{}/{}] {}: {} ({} grid points)",
             k + 1,

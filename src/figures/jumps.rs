@@ -18,7 +18,7 @@ pub(super) fn jumped(s: &SwitchDoc) -> bool {
 
 /// The run's points `pick(t, x)`, broken at every jump and at every wrap of a periodic state in
 /// `axes` (the states the picture shows).
-pub(super) fn run_points(
+pub fn run_points(
     aut: &Automaton,
     sim: &SimulateResponse,
     axes: &[usize],
