@@ -4,6 +4,7 @@
 // CBF; how each solve stopped; the timings. Fields a report may lack (older reports) are shown
 // when present.
 
+import { chainPanel, resetText, semanticsCard } from './chain.js';
 import { h, num, passMark, percent, seconds } from './dom.js';
 
 function volume(v) {
@@ -129,7 +130,8 @@ export function renderReport(root, doc) {
       h('div', { class: 'card' },
         h('div', { class: 'card-label' }, 'Modes · transitions'),
         h('div', { class: 'card-value' }, `${r.modes.length} · ${r.transitions.length}`),
-        h('div', { class: 'muted' }, spec.global_cbf ? 'with a global CBF baseline' : 'no global CBF'))),
+        h('div', { class: 'muted' }, spec.global_cbf ? 'with a global CBF baseline' : 'no global CBF')),
+      semanticsCard(r)),
 
     h('div', { class: 'report-grid' },
       h('section', { class: 'panel' },
@@ -162,7 +164,9 @@ export function renderReport(root, doc) {
             h('td', { class: 'num' }, num(spec.grid.lo[k])), h('td', { class: 'num' }, num(spec.grid.hi[k])),
             h('td', { class: 'num' }, `${num(spec.grid.points[k])}${(spec.grid.periodic || []).includes(st) ? ' (periodic)' : ''}`))))),
         h('p', { class: 'muted small' }, spec.transitions.map((t, i) => [i ? h('br') : null,
-          `${t.from} → ${t.to} when `, h('code', {}, typeof t.guard === 'string' ? `${t.guard} ≥ 0` : JSON.stringify(t.guard))])))),
+          `${t.from} → ${t.to} when `, h('code', {}, typeof t.guard === 'string' ? `${t.guard} ≥ 0` : JSON.stringify(t.guard)), ...resetText(t)])))),
+
+    chainPanel(r),
 
     h('section', { class: 'panel' },
       h('h2', {}, 'Transitions'),

@@ -159,13 +159,19 @@ function simulateView(doc, scenario, isStopped) {
     return false;
   }
 
+  // Whether a switch's reset moved the state.
+  function jumped(s) {
+    return (s.state_after || []).some((v, i) => v !== s.state[i]);
+  }
+
   function switchesCell(sw) {
     if (!sw.length) return h('td', { class: 'muted' }, 'none');
     return h('td', {}, sw.map((s) => h('div', { class: 'switch' },
       `t = ${num(s.t, 3)} s, ${s.from} → ${s.to}: `,
       h('span', { class: s.in_safe_switching_set ? 'pass' : 'fail', dataset: { inSafe: String(s.in_safe_switching_set) } },
         s.in_safe_switching_set ? 'in the safe switching set' : 'outside the safe switching set'),
-      h('span', { class: 'muted' }, ' (h', h('sub', {}, s.to), ` = ${num(s.h_next, 3)})`))));
+      h('span', { class: 'muted' }, ' (h', h('sub', {}, s.to), ` = ${num(s.h_next, 3)})`),
+      jumped(s) ? h('span', { class: 'muted reset' }, `, reset to (${s.state_after.map((v) => num(v, 3)).join(', ')})`) : null)));
   }
 
   function drawMetrics(rows) {

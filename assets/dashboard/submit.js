@@ -1,4 +1,4 @@
-// The form for a new automaton: paste a spec or load a file (or one of the two examples), POST
+// The form for a new automaton: paste a spec or load a file (or one of the examples), POST
 // it as typed, and on 400/422 show the server's message with its JSON path, the field that path
 // names, and the offending text highlighted in the editor. On 202/200 it opens the automaton's
 // page, where the synthesis progress shows.
@@ -158,6 +158,7 @@ export function renderSubmit(root) {
       h('label', { class: 'button' }, 'Upload a file…', fileInput),
       h('button', { type: 'button', onclick: () => loadExample('example-acc.json') }, 'Load the ACC example'),
       h('button', { type: 'button', onclick: () => loadExample('example-dubins.json') }, 'Load the Dubins example'),
+      h('button', { type: 'button', onclick: () => loadExample('example-ring.json') }, 'Load the ring road example'),
       fileName),
     result,
     editor,

@@ -92,6 +92,11 @@ static ASSETS: &[Asset] = &[
         body: Body::Bytes(include_bytes!("../../assets/dashboard/simulate.js")),
     },
     Asset {
+        name: "chain.js",
+        content_type: JS,
+        body: Body::Bytes(include_bytes!("../../assets/dashboard/chain.js")),
+    },
+    Asset {
         name: "favicon.svg",
         content_type: "image/svg+xml",
         body: Body::Bytes(include_bytes!("../../assets/dashboard/favicon.svg")),
@@ -105,6 +110,11 @@ static ASSETS: &[Asset] = &[
         name: "example-dubins.json",
         content_type: "application/json",
         body: Body::Bytes(crate::examples::DUBINS.as_bytes()),
+    },
+    Asset {
+        name: "example-ring.json",
+        content_type: "application/json",
+        body: Body::Bytes(crate::examples::RING.as_bytes()),
     },
     Asset { name: "example-scenarios.json", content_type: "application/json", body: Body::Scenarios },
 ];

@@ -16,6 +16,7 @@ const here = path.dirname(fileURLToPath(import.meta.url));
 const root = path.resolve(here, '../..');
 const ACC = path.join(root, 'api/examples/acc.json');
 const DUBINS = path.join(root, 'api/examples/dubins.json');
+const RING = path.join(root, 'api/examples/ring.json');
 const BASE = process.env.HYCBF_URL;
 const KEYED = process.env.HYCBF_KEYED_URL;
 const SHOTS = process.env.SCREENSHOTS || path.join(here, 'screenshots');
@@ -291,6 +292,20 @@ test('the dashboard, open server', async (t) => {
     await page.locator('#sim-metrics-table tr[data-controller="switch_aware"]').click();
     assert.deepEqual(await page.locator('.sim-panel:not([hidden])').evaluateAll((ps) => ps.map((p) => p.dataset.controller)), ['switch_aware']);
     await shot(page, '04b-simulation-figure.png');
+  });
+
+  await t.test('the ring road: chained semantics, the rounds of its cycle and its reset in the report', async () => {
+    const id = await submitFile(page, BASE, RING);
+    await page.waitForFunction(() => document.querySelector('#automaton-status .badge')?.textContent === 'succeeded', null, { timeout: SYNTH_TIMEOUT_MS });
+    await page.waitForSelector('#report-rounds tbody tr');
+    assert.match(await page.locator('#report-semantics').textContent(), /chained.*fixed point after 3 rounds/);
+    const doc = await (await fetch(`${BASE}/v1/automata/${id}`)).json();
+    const rounds = await page.locator('#report-rounds tbody tr').allTextContents();
+    assert.equal(rounds.length, doc.report.chain.rounds.length);
+    assert.match(rounds[0], /asphalt → gravel, gravel → ice, ice → asphalt/);
+    assert.match(rounds.at(-1), /ice → asphalt.*0$/);
+    assert.match(await page.locator('code.reset').first().textContent(), /x⁺ = \(s, 0\.9\*v\)/);
+    await shot(page, '02b-ring-report.png');
   });
 
   await t.test('the list shows a running job with its progress bar, and cancels it', async () => {
