@@ -716,3 +716,49 @@ hycbf_testkit::store_tests!(
     the_filter_cache_evicts_the_least_recently_used,
     metrics_count_routes_statuses_latencies_and_jobs,
 );
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cycle_with_a_reset_reports_its_rounds_and_the_simulation_its_jumps() {
+    let synth = TestSynth::default();
+    let srv = Server::start(&synth, |_| {}).await;
+    let ring: Value = serde_json::from_str(hycbf::examples::RING).unwrap();
+    let (s, sub) = srv.post("/v1/automata", &ring).await;
+    assert_eq!(s, 202, "{sub}");
+    let job = srv.wait_job(sub["job_id"].as_str().unwrap(), &["succeeded", "failed"]).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+    let id = sub["id"].as_str().unwrap();
+    let (_, doc) = srv.get(&format!("/v1/automata/{id}")).await;
+    let report = &doc["report"];
+    assert_eq!(report["semantics"], "chained");
+    let chain = &report["chain"];
+    assert_eq!((chain["cyclic"].clone(), chain["fixed_point"].clone()), (json!(true), json!(true)), "{chain}");
+    let rounds = chain["rounds"].as_array().unwrap();
+    assert!(rounds.len() >= 2 && rounds.last().unwrap()["total_sign_changes"] == 0, "{chain}");
+    assert_eq!(doc["spec"]["transitions"][0]["reset"], json!(["s", "0.9*v"]));
+
+    let request = json!({"mode": "asphalt", "state": [20, 28], "controller": "switch_aware",
+                         "nominal": ["2*(28 - v)"], "dt": 0.05, "t_end": 25});
+    let (s, out) = srv.post(&format!("/v1/automata/{id}/simulate"), &request).await;
+    assert_eq!(s, 200, "{out}");
+    let switches = out["switches"].as_array().unwrap();
+    assert!(switches.len() >= 3, "{switches:?}");
+    let first = &switches[0];
+    let (v, v_after) = (first["state"][1].as_f64().unwrap(), first["state_after"][1].as_f64().unwrap());
+    assert!((v_after - 0.9 * v).abs() < 1e-9, "{first}");
+    assert!(switches.iter().all(|s| s["in_safe_switching_set"] == true), "{switches:?}");
+    // The ring goes round: s stays in [0, 300) and comes back past 0.
+    let xs = out["trajectory"]["x"].as_array().unwrap();
+    assert!(xs.iter().all(|x| (0.0..300.0).contains(&x[0].as_f64().unwrap())));
+    assert!(switches.iter().any(|s| s["from"] == "ice" && s["to"] == "asphalt"));
+
+    // The same spec under the paper's semantics is another automaton, with no chain.
+    let mut paper = ring.clone();
+    paper["semantics"] = json!("paper");
+    let (s, sub) = srv.post("/v1/automata", &paper).await;
+    assert_eq!(s, 202, "{sub}");
+    assert_ne!(sub["id"].as_str().unwrap(), id);
+    let job = srv.wait_job(sub["job_id"].as_str().unwrap(), &["succeeded", "failed"]).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+    let (_, doc) = srv.get(&format!("/v1/automata/{}", sub["id"].as_str().unwrap())).await;
+    assert_eq!((doc["report"]["semantics"].clone(), doc["report"]["chain"].clone()), (json!("paper"), Value::Null));
+}

@@ -40,6 +40,12 @@ fn validate_summarises_the_examples() {
     let s = text(&out.stdout);
     assert!(s.contains("x, y, theta, v"), "{s}");
     assert!(s.contains("periodic"), "{s}");
+
+    let out = hycbf(&db, &["validate", example("ring.json").to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let s = text(&out.stdout);
+    assert!(s.contains("asphalt -> gravel (reset), gravel -> ice, ice -> asphalt"), "{s}");
+    assert!(s.contains("chained, a cycle: rounds to the fixed point"), "{s}");
 }
 
 #[test]

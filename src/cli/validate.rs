@@ -37,13 +37,25 @@ pub fn summary(aut: &Automaton) -> String {
     let modes: Vec<String> =
         aut.modes.iter().map(|m| format!("{}{}", m.name, if m.refine_cbf { " (cbf refined)" } else { "" })).collect();
     line(&mut s, "modes", format!("{}: {}", modes.len(), modes.join(", ")));
-    let trans: Vec<String> =
-        aut.transitions.iter().map(|t| format!("{} -> {}", aut.modes[t.from].name, aut.modes[t.to].name)).collect();
+    let trans: Vec<String> = aut
+        .transitions
+        .iter()
+        .map(|t| {
+            let reset = if t.reset.is_some() { " (reset)" } else { "" };
+            format!("{} -> {}{reset}", aut.modes[t.from].name, aut.modes[t.to].name)
+        })
+        .collect();
     line(
         &mut s,
         "transitions",
         if trans.is_empty() { "none".into() } else { format!("{}: {}", trans.len(), trans.join(", ")) },
     );
+    let semantics = match (aut.semantics, crate::synthesis::chain::waves(aut)) {
+        (crate::spec::Semantics::Paper, _) => "paper (each transition against the next local set)".to_string(),
+        (_, Some(w)) => format!("chained, in {} wave{} of solves", w.len(), if w.len() == 1 { "" } else { "s" }),
+        (_, None) => "chained, a cycle: rounds to the fixed point".to_string(),
+    };
+    line(&mut s, "semantics", semantics);
     line(&mut s, "global cbf", if d.global_cbf.is_some() { "yes".into() } else { "no".into() });
     let axes: Vec<String> = aut
         .grid

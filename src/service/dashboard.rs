@@ -91,11 +91,7 @@ static ASSETS: &[Asset] = &[
         content_type: JS,
         body: Body::Bytes(include_bytes!("../../assets/dashboard/simulate.js")),
     },
-    Asset {
-        name: "chain.js",
-        content_type: JS,
-        body: Body::Bytes(include_bytes!("../../assets/dashboard/chain.js")),
-    },
+    Asset { name: "chain.js", content_type: JS, body: Body::Bytes(include_bytes!("../../assets/dashboard/chain.js")) },
     Asset {
         name: "favicon.svg",
         content_type: "image/svg+xml",
