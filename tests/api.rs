@@ -736,6 +736,27 @@ async fn a_cycle_with_a_reset_reports_its_rounds_and_the_simulation_its_jumps() 
     assert!(rounds.len() >= 2 && rounds.last().unwrap()["total_sign_changes"] == 0, "{chain}");
     assert_eq!(doc["spec"]["transitions"][0]["reset"], json!(["s", "0.9*v"]));
 
+    // A bad reset or semantics is a 422 naming the entry.
+    let bad: [(Value, &str, &str); 6] = [
+        (json!(["s"]), "/transitions/0/reset", "a reset needs 2 expressions"),
+        (json!(["s", "v - z"]), "/transitions/0/reset/1", "`z`"),
+        (json!(["s + u", "v"]), "/transitions/0/reset/0", "`u`"),
+        (json!(["s", "sqrt(v)"]), "/transitions/0/reset/1", "not finite at the grid node"),
+        (json!("s"), "/transitions/0/reset", ""),
+        (json!(null), "/semantics", "eager"),
+    ];
+    for (reset, path, says) in bad {
+        let mut spec = ring.clone();
+        if path == "/semantics" {
+            spec["semantics"] = json!("eager");
+        } else {
+            spec["transitions"][0]["reset"] = reset;
+        }
+        let (s, e) = srv.post("/v1/automata", &spec).await;
+        assert_eq!((s, err_code(&e), e["error"]["path"].as_str()), (422, "invalid_spec", Some(path)), "{e}");
+        assert!(e["error"]["message"].as_str().unwrap().contains(says), "{e}");
+    }
+
     let request = json!({"mode": "asphalt", "state": [20, 28], "controller": "switch_aware",
                          "nominal": ["2*(28 - v)"], "dt": 0.05, "t_end": 25});
     let (s, out) = srv.post(&format!("/v1/automata/{id}/simulate"), &request).await;

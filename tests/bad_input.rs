@@ -435,36 +435,6 @@ fn cases(id: &str, job: &str) -> Vec<Case> {
         ),
         spec("cfl of 2", |v| v["solver"]["cfl"] = json!(2), (INVALID, "invalid_spec", "cfl", Some("/solver/cfl"))),
         spec(
-            "unknown semantics",
-            |v| v["semantics"] = json!("eager"),
-            (INVALID, "invalid_spec", "eager", Some("/semantics")),
-        ),
-        spec(
-            "reset of the wrong length",
-            |v| v["transitions"][0]["reset"] = json!(["p", "v"]),
-            (INVALID, "invalid_spec", "a reset needs 3 expressions", Some("/transitions/0/reset")),
-        ),
-        spec(
-            "reset with an unknown name",
-            |v| v["transitions"][0]["reset"] = json!(["p", "v", "d - z"]),
-            (INVALID, "invalid_spec", "`z`", Some("/transitions/0/reset/2")),
-        ),
-        spec(
-            "reset reading a control",
-            |v| v["transitions"][0]["reset"] = json!(["p + u", "v", "d"]),
-            (INVALID, "invalid_spec", "`u`", Some("/transitions/0/reset/0")),
-        ),
-        spec(
-            "reset not finite on the grid",
-            |v| v["transitions"][0]["reset"] = json!(["p", "v", "sqrt(d - 50)"]),
-            (INVALID, "invalid_spec", "not finite at the grid node", Some("/transitions/0/reset/2")),
-        ),
-        spec(
-            "reset that is not a list",
-            |v| v["transitions"][0]["reset"] = json!("p"),
-            (INVALID, "invalid_spec", "", Some("/transitions/0/reset")),
-        ),
-        spec(
             "unknown accuracy",
             |v| v["solver"]["accuracy"] = json!("extreme"),
             (INVALID, "invalid_spec", "extreme", Some("/solver/accuracy")),
