@@ -91,6 +91,7 @@ static ASSETS: &[Asset] = &[
         content_type: JS,
         body: Body::Bytes(include_bytes!("../../assets/dashboard/simulate.js")),
     },
+    Asset { name: "chain.js", content_type: JS, body: Body::Bytes(include_bytes!("../../assets/dashboard/chain.js")) },
     Asset {
         name: "favicon.svg",
         content_type: "image/svg+xml",
@@ -105,6 +106,11 @@ static ASSETS: &[Asset] = &[
         name: "example-dubins.json",
         content_type: "application/json",
         body: Body::Bytes(crate::examples::DUBINS.as_bytes()),
+    },
+    Asset {
+        name: "example-ring.json",
+        content_type: "application/json",
+        body: Body::Bytes(crate::examples::RING.as_bytes()),
     },
     Asset { name: "example-scenarios.json", content_type: "application/json", body: Body::Scenarios },
 ];
