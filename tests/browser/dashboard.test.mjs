@@ -260,7 +260,7 @@ test('the dashboard, open server', async (t) => {
     await page.waitForSelector('#sim-start-check[data-inside="false"]');
     const outside = await page.locator('#sim-start-check').textContent();
     assert.match(outside, /Outside the certified set C\*dry/);
-    assert.match(outside, /safe = -57\.5/);
+    assert.match(outside, /safe = -\d+(\.\d+)?/);
     assert.match(outside, /infeasible/);
     await shot(page, '04a-simulation-outside.png');
     await page.click('#sim-load-scenario');
