@@ -175,7 +175,7 @@ impl SafetyFilter {
             locals.iter().map(|&l| ModeFilter { local: l, switch_aware: Vec::new() }).collect();
         for (k, t) in automaton.transitions.iter().enumerate() {
             let mut gb = GridBarrier::new(&grid, transitions[k].refined.clone());
-            gb.one_sided_across(&t.guard.sample(&grid));
+            gb.one_sided_across(&crate::synthesis::switching::target_guard(&grid, &t.guard.sample(&grid)));
             let idx = barriers.len();
             barriers.push(NamedBarrier {
                 name: format!("refined:{}-{}", automaton.modes[t.from].name, automaton.modes[t.to].name),

@@ -46,6 +46,9 @@ pub(super) struct Step2<'a> {
     pub aut: &'a Automaton,
     pub modes: &'a [ModeGrids],
     pub guards: &'a [Vec<f32>],
+    /// Each guard as its refined CBF sees it (`switching::target_guard`): where the gradient is
+    /// taken one-sided.
+    pub breaks: &'a [Vec<f32>],
     /// The tracker slot of transition 0 (transition k reports into `first_slot + k`).
     pub first_slot: usize,
     pub tracker: &'a ProgressTracker,
@@ -237,7 +240,7 @@ impl Step2<'_> {
             let mut grids: Vec<RepairGrid<'_>> = taken
                 .iter_mut()
                 .zip(&outgoing)
-                .map(|(values, &k)| RepairGrid { values, breaks: Some(&self.guards[k][..]) })
+                .map(|(values, &k)| RepairGrid { values, breaks: Some(&self.breaks[k][..]) })
                 .collect();
             let switched = |x: &[f64]| outgoing.iter().any(|&k| aut.transitions[k].guard.value(x) >= 0.0);
             repair::repair(&aut.grid, &aut.modes[q], &mut grids, &switched)
@@ -320,7 +323,7 @@ impl Step2<'_> {
         let t = &aut.transitions[k];
         let h_q = &self.modes[t.from].local;
         let next_at_landing = landing(&aut.grid, t, next);
-        let sets = switching::switching_sets(h_q, &next_at_landing, &self.guards[k]);
+        let sets = switching::switching_sets(&aut.grid, h_q, &next_at_landing, &self.guards[k]);
         let l = sets.target;
         let initial = min_grids(previous.unwrap_or(h_q), &l);
         let mode = &aut.modes[t.from];

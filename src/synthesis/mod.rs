@@ -130,10 +130,12 @@ pub fn synthesize(
     for (k, g) in guards.iter().enumerate() {
         check_finite(grid, g, &aut.modes[aut.transitions[k].from].name, "the guard")?;
     }
+    let breaks: Vec<Vec<f32>> = guards.iter().map(|g| switching::target_guard(grid, g)).collect();
     let step2 = chain::Step2 {
         aut,
         modes: &modes,
         guards: &guards,
+        breaks: &breaks,
         first_slot: refine_count,
         tracker: &tracker,
         on_progress,
