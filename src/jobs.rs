@@ -6,7 +6,10 @@
 //! `hycbf synth`), cancellation tokens, and the isolation of a synthesis: it runs on its own thread
 //! under `catch_unwind`, on a rayon pool whose threads run at a lower priority than the HTTP
 //! runtime, so a panicking or heavy job never takes the service down or starves `/filter`.
-//! It must not speak HTTP, and it never holds a database transaction while computing.
+//! Every solve of a job's synthesis goes through the store's solve cache and checkpoints
+//! (`solves`). It must not speak HTTP, and it never holds a database transaction while computing.
+
+mod solves;
 
 use std::collections::HashMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -20,19 +23,30 @@ use tokio::task::JoinHandle;
 use crate::error_code::JobErrorCode;
 use crate::spec::{Automaton, SpecLimits};
 use crate::store::{encode_synthesis, ClaimedJob, EncodedSynthesis, Store, StoreError};
-use crate::synthesis::{synthesize, Synthesis, SynthesisError, SynthesisProgress};
+use crate::synthesis::reuse::{Reusing, SolveRunner};
+use crate::synthesis::{synthesize_with, Synthesis, SynthesisError, SynthesisProgress};
+pub use solves::StoreSolves;
 
-/// The synthesis a worker runs; the real one is `synthesize`, tests substitute their own.
+/// The synthesis a worker runs, with the runner its solves go through (backed by the store's
+/// solve cache and checkpoints); the real one is `synthesize_with`, tests substitute their own.
 pub type Synthesizer = Arc<
-    dyn Fn(&Automaton, &(dyn Fn(&SynthesisProgress) + Sync), &AtomicBool) -> Result<Synthesis, SynthesisError>
+    dyn Fn(
+            &Automaton,
+            &dyn SolveRunner,
+            &(dyn Fn(&SynthesisProgress) + Sync),
+            &AtomicBool,
+        ) -> Result<Synthesis, SynthesisError>
         + Send
         + Sync,
 >;
 
 /// The real synthesis (Algorithm 1).
 pub fn default_synthesizer() -> Synthesizer {
-    Arc::new(|aut, progress, cancel| synthesize(aut, progress, cancel))
+    Arc::new(|aut, runner, progress, cancel| synthesize_with(aut, runner, progress, cancel))
 }
+
+/// The default of `JobConfig::checkpoint_every` (`--checkpoint-secs`).
+pub const DEFAULT_CHECKPOINT_EVERY: Duration = Duration::from_secs(10);
 
 /// Why a job was asked to stop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -126,6 +140,8 @@ pub struct JobConfig {
     pub heartbeat: Duration,
     /// A running job whose heartbeat is older than this belongs to a dead process.
     pub stale_after: Duration,
+    /// The longest a running solve goes without writing a checkpoint.
+    pub checkpoint_every: Duration,
     /// How often idle workers look for work queued by other processes, and the reaper runs.
     pub poll: Duration,
     /// A job interrupted this many times is failed instead of re-queued.
@@ -143,6 +159,7 @@ impl std::fmt::Debug for JobConfig {
             .field("solver_priority", &self.solver_priority)
             .field("heartbeat", &self.heartbeat)
             .field("stale_after", &self.stale_after)
+            .field("checkpoint_every", &self.checkpoint_every)
             .field("poll", &self.poll)
             .field("max_attempts", &self.max_attempts)
             .field("max_job_time", &self.max_job_time)
@@ -168,6 +185,7 @@ impl Default for JobConfig {
             synthesizer: default_synthesizer(),
             heartbeat: Duration::from_secs(1),
             stale_after: Duration::from_secs(5),
+            checkpoint_every: DEFAULT_CHECKPOINT_EVERY,
             poll: Duration::from_secs(1),
             max_attempts: 5,
             max_job_time: Some(DEFAULT_MAX_JOB_TIME),
@@ -374,7 +392,7 @@ async fn worker_loop(shared: Arc<PoolShared>, worker: usize) {
                     token.cancel(CancelReason::Shutdown);
                 }
                 tracing::info!(worker, job_id = %job.id, automaton_id = %job.automaton_id, attempt = job.attempts, "job started");
-                let result = execute(
+                let result = execute_checkpointed(
                     &shared.store,
                     &job,
                     token,
@@ -382,6 +400,7 @@ async fn worker_loop(shared: Arc<PoolShared>, worker: usize) {
                     shared.solver_pool.clone(),
                     shared.config.heartbeat,
                     None,
+                    shared.config.checkpoint_every,
                 )
                 .await;
                 shared.running.lock().unwrap_or_else(|e| e.into_inner()).remove(&job.id);
@@ -457,7 +476,8 @@ type ThreadResult = std::thread::Result<Result<EncodedSynthesis, SynthesisError>
 
 /// Runs one claimed job to its end: loads and validates its spec, synthesises on a dedicated
 /// thread (inside `solver_pool` when given), writes progress and heartbeat every `heartbeat`,
-/// honours cancel requests, and records the outcome. Errors are the store's only.
+/// honours cancel requests, and records the outcome. Errors are the store's only. Solves are
+/// checkpointed every `DEFAULT_CHECKPOINT_EVERY`.
 pub async fn execute(
     store: &Store,
     job: &ClaimedJob,
@@ -466,6 +486,23 @@ pub async fn execute(
     solver_pool: Option<Arc<rayon::ThreadPool>>,
     heartbeat: Duration,
     observer: Option<ProgressObserver>,
+) -> Result<JobOutcome, StoreError> {
+    execute_checkpointed(store, job, cancel, synthesizer, solver_pool, heartbeat, observer, DEFAULT_CHECKPOINT_EVERY)
+        .await
+}
+
+/// `execute`, the job's solves taken from the store's solve cache when they are there, resumed
+/// from their last checkpoint when one is, and checkpointed every `checkpoint_every`.
+#[allow(clippy::too_many_arguments)]
+pub async fn execute_checkpointed(
+    store: &Store,
+    job: &ClaimedJob,
+    cancel: Arc<CancelToken>,
+    synthesizer: &Synthesizer,
+    solver_pool: Option<Arc<rayon::ThreadPool>>,
+    heartbeat: Duration,
+    observer: Option<ProgressObserver>,
+    checkpoint_every: Duration,
 ) -> Result<JobOutcome, StoreError> {
     let Some(record) = store.automaton(&job.automaton_id).await? else {
         return Ok(JobOutcome::Gone);
@@ -487,6 +524,8 @@ pub async fn execute(
         let latest = latest.clone();
         let cancel = cancel.clone();
         let synthesizer = synthesizer.clone();
+        let solves =
+            StoreSolves::new(store.clone(), tokio::runtime::Handle::current(), &job.automaton_id, checkpoint_every);
         let spawned = std::thread::Builder::new().name(format!("hycbf-job-{}", job.id)).spawn(move || {
             let on_progress = |p: &SynthesisProgress| {
                 if let Some(obs) = &observer {
@@ -495,7 +534,8 @@ pub async fn execute(
                 *latest.lock().unwrap_or_else(|e| e.into_inner()) = Some(p.clone());
             };
             let run = || -> Result<EncodedSynthesis, SynthesisError> {
-                let synthesis = synthesizer(&aut, &on_progress, cancel.flag())?;
+                let runner = Reusing(solves);
+                let synthesis = synthesizer(&aut, &runner, &on_progress, cancel.flag())?;
                 on_progress(&SynthesisProgress {
                     fraction: 1.0,
                     stage: STAGE_ENCODING.into(),

@@ -2,7 +2,10 @@
 //! results are written, while specs are POSTed), restarts on the same database, and then proof
 //! that nothing acknowledged was lost, no job completed twice and every grid verifies. Also a
 //! write lock held by another connection (busy retries) and a full database (a size cap that
-//! yields a real SQLITE_FULL; an ignored variant on a small tmpfs). Each runs on a SQLite file
+//! yields a real SQLITE_FULL; an ignored variant on a small tmpfs). Solves write checkpoints, so
+//! a killed job resumes where its last checkpoint left it: the work lost per kill (solver steps
+//! done after the last checkpoint) is counted, and a job killed past half way finishes with the
+//! grids of an uninterrupted run. Each runs on a SQLite file
 //! (`sqlite::NAME`) and on a PostgreSQL database (`postgres::NAME`), where the lock is a table
 //! lock held past `lock_timeout` and the cap is the store's own.
 //!
@@ -190,10 +193,27 @@ struct KillStats {
     idle: usize,
     /// Kills in the storing stage whose write had committed just before (the job kept that attempt).
     storing_committed: usize,
+    /// Per kill of a running solve: the steps it had done (as last reported) and those done since
+    /// its last checkpoint, which the restart recomputes.
+    lost: Vec<(i64, i64)>,
 }
 
-/// The stage of every unfinished job: (job id, status, stage, attempts).
-async fn snapshot(c: &reqwest::Client, srv: &ChildServer, acked: &[Acked]) -> Vec<(String, String, String, i64)> {
+/// The step of the latest checkpoint of `automaton_id`'s running solve (0 without one), read
+/// from the store while no server runs.
+async fn checkpoint_step(db: &TestDb, automaton_id: &str) -> i64 {
+    let store = db.open().await;
+    let step = scalar(
+        &store,
+        "SELECT COALESCE(MAX(step), 0) FROM checkpoints WHERE automaton_id = $1",
+        &[automaton_id.into()],
+    )
+    .await;
+    store.close().await;
+    step
+}
+
+/// The stage of every unfinished job: (job id, status, stage, attempts, step).
+async fn snapshot(c: &reqwest::Client, srv: &ChildServer, acked: &[Acked]) -> Vec<(String, String, String, i64, i64)> {
     let mut out = Vec::new();
     for a in acked {
         let Ok(r) = c.get(srv.url(&format!("/v1/jobs/{}", a.job_id))).send().await else { continue };
@@ -203,7 +223,8 @@ async fn snapshot(c: &reqwest::Client, srv: &ChildServer, acked: &[Acked]) -> Ve
             continue;
         }
         let stage = j["progress"]["stage"].as_str().unwrap_or("").to_string();
-        out.push((a.job_id.clone(), status, stage, j["attempts"].as_i64().unwrap_or(0)));
+        let step = j["progress"]["step"].as_i64().unwrap_or(0);
+        out.push((a.job_id.clone(), status, stage, j["attempts"].as_i64().unwrap_or(0), step));
     }
     out
 }
@@ -219,7 +240,7 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once(db:
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("server.log");
     let c = client();
-    let workers = ["--workers", "2"];
+    let workers = ["--workers", "2", "--checkpoint-secs", "0.25"];
     let mut srv = start(&db, &log, &workers).await;
     let mut acked = Vec::new();
     let mut next = 0;
@@ -284,6 +305,11 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once(db:
         } else {
             stats.solving += 1;
         }
+        for j in running.iter().filter(|j| j.2.starts_with("refine")) {
+            let a = acked.iter().find(|a| a.job_id == j.0).expect("a listed job");
+            let saved = checkpoint_step(&db, &a.id).await;
+            stats.lost.push((j.4, (j.4 - saved).max(0)));
+        }
         srv = start(&db, &log, &workers).await;
     }
     assert!(stats.kills >= 20, "only {} kills in the time allowed: {stats:?}", stats.kills);
@@ -309,6 +335,14 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once(db:
     let (verified, completions) = audit(&db, &acked).await;
     assert_eq!(completions, acked.len(), "one completion per job");
     assert_eq!(verified, downloaded, "the store holds exactly the grids served");
+    let (done, lost): (i64, i64) = stats.lost.iter().fold((0, 0), |(d, l), x| (d + x.0, l + x.1));
+    println!(
+        "work lost: {} kills of a running solve had done {done} steps; {lost} of them came after the last \
+         checkpoint and were recomputed ({:.1} per kill, {:.0}% of the work done)",
+        stats.lost.len(),
+        lost as f64 / stats.lost.len().max(1) as f64,
+        100.0 * lost as f64 / done.max(1) as f64
+    );
     println!(
         "crash test: survived {} SIGKILLs ({} while a result was encoded or stored, {} of them after its commit; \
          {} while solving; {} with no job running) in {:.1} s; {} jobs acknowledged, {} succeeded, {} completions \
@@ -527,7 +561,8 @@ async fn a_reaped_workers_result_is_refused(db: TestDb) {
     let job = store.submit(&aut.doc).await.unwrap().job().clone();
     let stale = store.claim_job(&job.id).await.unwrap().unwrap();
     let synth = jobs::default_synthesizer();
-    let result = synth(&aut, &|_| {}, &std::sync::atomic::AtomicBool::new(false)).unwrap();
+    let result =
+        synth(&aut, &hycbf::synthesis::reuse::Direct, &|_| {}, &std::sync::atomic::AtomicBool::new(false)).unwrap();
     let encoded = hycbf::store::encode_synthesis(&aut, &result);
     tokio::time::sleep(Duration::from_millis(20)).await;
     let reclaimed = store.reclaim_stale(10, 5, &[]).await.unwrap();
@@ -763,7 +798,62 @@ async fn a_post_to_a_full_database_answers_507(db: TestDb) {
     store.close().await;
 }
 
+/// A job SIGKILLed past half way: after the restart its solve continues from the last checkpoint
+/// (the report says where), the steps recomputed are those after it, and the grids are those of
+/// an uninterrupted run, bit for bit.
+async fn a_job_killed_past_half_way_resumes_from_its_checkpoint_with_identical_grids(db: TestDb) {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("server.log");
+    let c = client();
+    let args = ["--workers", "1", "--checkpoint-secs", "0.2"];
+    let mut spec = acc("resume-after-kill", [51, 61, 61], 10.0);
+    spec["solver"]["stop_on_convergence"] = serde_json::json!(false);
+    let srv = start(&db, &log, &args).await;
+    let a = submit(&c, &srv, &spec).await;
+    let started = Instant::now();
+    let at_kill = loop {
+        let (_, j) = get_json(&c, &srv.url(&format!("/v1/jobs/{}", a.job_id))).await;
+        assert!(j["status"] == "queued" || j["status"] == "running", "the job must still run when the kill comes: {j}");
+        if j["status"] == "running" && j["progress"]["fraction"].as_f64().unwrap_or(0.0) >= 0.6 {
+            break j["progress"]["step"].as_i64().unwrap();
+        }
+        assert!(started.elapsed() < Duration::from_secs(120), "no progress: {j}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    kill(srv);
+    let saved = checkpoint_step(&db, &a.id).await;
+    assert!(saved > 0, "a checkpoint was written before the kill at step {at_kill}");
+    let srv = start(&db, &log, &args).await;
+    wait_all_succeeded(&c, &srv, std::slice::from_ref(&a), Duration::from_secs(180), &log).await;
+    let (_, doc) = get_json(&c, &srv.url(&format!("/v1/automata/{}", a.id))).await;
+    let solve = &doc["report"]["transitions"][0]["solve"];
+    assert_eq!(solve["resumed"]["step"].as_i64(), Some(saved), "the report says where it resumed: {solve}");
+    let total = solve["steps"].as_i64().unwrap();
+    assert!(saved * 2 > total, "resumed past half way: step {saved} of {total}");
+    stop(srv);
+
+    let aut = Automaton::from_json(&serde_json::to_vec(&spec).unwrap()).unwrap();
+    let fresh = hycbf::synthesize(&aut, &|_| {}, &std::sync::atomic::AtomicBool::new(false)).unwrap();
+    let store = db.open().await;
+    for (key, values) in fresh.named_grids(&aut) {
+        let stored = store.grid(&a.id, &key).await.unwrap().unwrap().decode(&a.id).unwrap();
+        assert!(
+            stored.values.iter().zip(values).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "grid {} is that of an uninterrupted run",
+            key.file_stem()
+        );
+    }
+    store.close().await;
+    println!(
+        "killed at step {at_kill} of {total} (the last progress report): resumed from the checkpoint at step {saved}, \
+         {} steps recomputed ({:.1}% of the solve); identical grids",
+        (at_kill - saved).max(0),
+        100.0 * (at_kill - saved).max(0) as f64 / total as f64
+    );
+}
+
 hycbf_testkit::store_tests!(
+    a_job_killed_past_half_way_resumes_from_its_checkpoint_with_identical_grids,
     sigkill_at_random_moments_loses_nothing_and_completes_each_job_once,
     sigkill_during_posts_loses_no_acknowledged_job,
     a_write_lock_held_past_the_busy_timeout_delays_a_job_but_does_not_fail_it,

@@ -10,6 +10,7 @@ use std::time::Duration;
 use hycbf::jobs::{self, CancelToken, JobOutcome};
 use hycbf::spec::{Automaton, SpecDoc};
 use hycbf::store::{encode_synthesis, Admission, ChangeKind, JobStatus, Store};
+use hycbf::synthesis::reuse::Direct;
 use hycbf_testkit::db::{execute, TestDb};
 use hycbf_testkit::fixtures::acc;
 
@@ -103,7 +104,7 @@ async fn the_fenced_result_write_completes_a_job_once_across_handles(db: TestDb)
     let aut = Automaton::from_json(&spec).unwrap();
     let job = a.submit(&aut.doc).await.unwrap().job().clone();
     let stale = a.claim_job(&job.id).await.unwrap().unwrap();
-    let synthesis = jobs::default_synthesizer()(&aut, &|_| {}, &AtomicBool::new(false)).unwrap();
+    let synthesis = jobs::default_synthesizer()(&aut, &Direct, &|_| {}, &AtomicBool::new(false)).unwrap();
     let encoded = encode_synthesis(&aut, &synthesis);
     // The first claim's heartbeat goes stale; the other handle reaps and claims the job.
     execute(a, "UPDATE jobs SET heartbeat_at = heartbeat_at - 60000 WHERE id = $1", &[(&job.id).into()]).await;
@@ -187,7 +188,8 @@ async fn results_are_byte_identical_on_both_stores() {
     let lite = TestDb::sqlite();
     let spec = serde_json::to_vec(&acc("identical", [12, 15, 15], 3.0)).unwrap();
     let aut = Automaton::from_json(&spec).unwrap();
-    let written = encode_synthesis(&aut, &jobs::default_synthesizer()(&aut, &|_| {}, &AtomicBool::new(false)).unwrap());
+    let written =
+        encode_synthesis(&aut, &jobs::default_synthesizer()(&aut, &Direct, &|_| {}, &AtomicBool::new(false)).unwrap());
     let mut read_back = Vec::new();
     for db in [&lite, &pg] {
         let store = db.open().await;

@@ -190,6 +190,10 @@ pub struct ServeArgs {
     /// and is queued again.
     #[arg(long, env = "HYCBF_JOB_STALE_SECS", default_value_t = 5)]
     pub job_stale_secs: u64,
+    /// A running solve writes a checkpoint at least this often, in seconds, so that a job resumed
+    /// after a crash or a restart continues from it.
+    #[arg(long, env = "HYCBF_CHECKPOINT_SECS", default_value_t = 10.0, value_parser = positive_secs)]
+    pub checkpoint_secs: f64,
     /// An API key, `ro:KEY` (read-only) or `rw:KEY` (read-write); repeatable, or comma-separated in
     /// the environment variable. With any key configured every route but /healthz and the
     /// dashboard's shell needs `Authorization: Bearer KEY`.
@@ -235,4 +239,12 @@ pub struct ServeArgs {
     /// write transactions are then tried again with back-off.
     #[arg(long, env = "HYCBF_DB_BUSY_TIMEOUT_MS", default_value_t = 10_000)]
     pub db_busy_timeout_ms: u64,
+}
+
+/// A number of seconds above zero (fractions allowed).
+fn positive_secs(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(x) if x > 0.0 && x.is_finite() && x <= 1e9 => Ok(x),
+        _ => Err(format!("expected a number of seconds above 0, got `{s}`")),
+    }
 }

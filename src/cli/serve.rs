@@ -23,6 +23,7 @@ pub(super) async fn serve(db: &StoreLocation, args: ServeArgs) -> Result<(), Cli
     }
     jobs.solver_priority = args.solver_priority;
     jobs.stale_after = Duration::from_secs(args.job_stale_secs.max(1));
+    jobs.checkpoint_every = Duration::from_secs_f64(args.checkpoint_secs);
     jobs.max_job_time = (args.max_job_secs > 0).then(|| Duration::from_secs(args.max_job_secs));
     jobs.max_attempts = i64::from(args.job_max_attempts.max(1));
     config.jobs = jobs;

@@ -138,6 +138,12 @@ impl Expr {
         &self.source
     }
 
+    /// The folded expression written out node by node, constants as their bits and variables by
+    /// index: what the expression computes, whatever its text or parameter names were.
+    pub fn canonical(&self) -> String {
+        format!("{:?}", self.nodes)
+    }
+
     /// The number of variables of the scope it was compiled in.
     pub fn n_vars(&self) -> usize {
         self.var_names.len()

@@ -74,7 +74,18 @@ pub(crate) struct Monitor {
 
 impl Monitor {
     pub fn new(initial: &[f32]) -> Monitor {
-        Monitor { snapshot: initial.to_vec(), near: vec![0; initial.len()], tmp: vec![0; initial.len()] }
+        Monitor::from_snapshot(initial.to_vec())
+    }
+
+    /// A monitor whose previous check saw `snapshot` (a solve resumed from a checkpoint).
+    pub fn from_snapshot(snapshot: Vec<f32>) -> Monitor {
+        let n = snapshot.len();
+        Monitor { snapshot, near: vec![0; n], tmp: vec![0; n] }
+    }
+
+    /// The values at the previous check.
+    pub fn snapshot(&self) -> &[f32] {
+        &self.snapshot
     }
 
     /// Compares `values` with the previous snapshot and makes `values` the new one. Returns the

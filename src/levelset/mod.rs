@@ -8,13 +8,15 @@
 //! asked. The numerics follow hj_reachability 0.7.0: one-sided upwind/ENO2/WENO3/WENO5
 //! derivatives (`derivatives`), the Lax-Friedrichs Hamiltonian with pointwise dissipation
 //! (`hamiltonian`), TVD-RK1/2/3 with a constant CFL time step (`time`), extrapolating or periodic
-//! boundaries (`lines`) and the near-zero-level convergence rule (`convergence`).
+//! boundaries (`lines`) and the near-zero-level convergence rule (`convergence`). A solve can hand
+//! its state to a `Checkpointer` after any step and be resumed from it bit for bit (`checkpoint`).
 //! It must not know about specs, modes, expressions, storage or HTTP: dynamics come in through the
 //! `ControlAffine` trait, values as flat C-order `f32` slices.
 //!
 //! Time in `Progress` and `SolveReport` is backward time elapsed, in seconds (`0..=horizon`): the
 //! values returned are `B(x, -time_reached)`.
 
+mod checkpoint;
 mod convergence;
 mod derivatives;
 mod hamiltonian;
@@ -27,6 +29,7 @@ use std::time::Instant;
 use thiserror::Error;
 
 use crate::grid::Grid;
+pub use checkpoint::{Checkpoint, CheckpointError, CheckpointView, Checkpointer, NoCheckpoints, Resumed};
 use derivatives::{Eno2, Scheme, Upwind1, Weno3, Weno5};
 use hamiltonian::Hamiltonian;
 use lines::Lines;
@@ -106,14 +109,15 @@ pub struct Progress {
 }
 
 /// Why a solve stopped.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum StopReason {
     Converged,
     HorizonReached,
 }
 
 /// What a finished solve reports.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SolveReport {
     pub stop: StopReason,
     /// Time steps taken.
@@ -138,6 +142,14 @@ pub struct SolveReport {
     pub stable_seconds: usize,
     /// Wall time of the solve, setup included.
     pub seconds: f64,
+    /// Grid points updated, summed over every Euler stage of every step (those before a
+    /// checkpoint the solve resumed from included).
+    pub cell_updates: u64,
+    /// Where the solve resumed, when it continued from a checkpoint.
+    pub resumed: Option<Resumed>,
+    /// Whether these values were taken from a store of finished solves instead of computed.
+    #[serde(default)]
+    pub reused: bool,
 }
 
 /// Why a solve could not run or did not finish.
@@ -172,6 +184,24 @@ pub fn solve(
     cfg: &SolverConfig,
     on_progress: &mut dyn FnMut(&Progress) -> bool,
 ) -> Result<(Vec<f32>, SolveReport), SolveError> {
+    solve_resumable(grid, dynamics, initial, target, cfg, None, &mut NoCheckpoints, on_progress)
+}
+
+/// `solve`, continued from `resume` when it is given and belongs to this solve (same number of
+/// points and the same time step; otherwise the solve starts over), offering a checkpoint to
+/// `checkpoints` after every step. The values and the report (but `resumed` and `seconds`) are
+/// those of an uninterrupted `solve`, bit for bit.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_resumable(
+    grid: &Grid,
+    dynamics: &dyn ControlAffine,
+    initial: &[f32],
+    target: &[f32],
+    cfg: &SolverConfig,
+    resume: Option<&Checkpoint>,
+    checkpoints: &mut dyn Checkpointer,
+    on_progress: &mut dyn FnMut(&Progress) -> bool,
+) -> Result<(Vec<f32>, SolveReport), SolveError> {
     let started = Instant::now();
     check_inputs(grid, dynamics, initial, target, cfg)?;
     let ham = Hamiltonian::build(grid, dynamics)?;
@@ -180,13 +210,28 @@ pub fn solve(
         return Err(SolveError::Config(format!("the time step {dt} s is not usable; rescale the states")));
     }
     let stepper = Stepper::new(Lines::new(grid), ham, &grid.spacings(), cfg.accuracy.rk_stages());
+    let resume = resume.filter(|c| {
+        c.values.len() == grid.len()
+            && c.snapshot.len() == grid.len()
+            && c.dt.to_bits() == dt.to_bits()
+            && c.time < cfg.horizon
+            && c.values.iter().all(|v| v.is_finite())
+    });
     let run = Run { lines: Lines::new(grid), dt, cfg, started };
+    let hooks = Hooks { resume, checkpoints, on_progress };
     match cfg.accuracy {
-        Accuracy::Low => run.integrate::<Upwind1>(stepper, initial, target, on_progress),
-        Accuracy::Medium => run.integrate::<Eno2>(stepper, initial, target, on_progress),
-        Accuracy::High => run.integrate::<Weno3>(stepper, initial, target, on_progress),
-        Accuracy::VeryHigh => run.integrate::<Weno5>(stepper, initial, target, on_progress),
+        Accuracy::Low => run.integrate::<Upwind1>(stepper, initial, target, hooks),
+        Accuracy::Medium => run.integrate::<Eno2>(stepper, initial, target, hooks),
+        Accuracy::High => run.integrate::<Weno3>(stepper, initial, target, hooks),
+        Accuracy::VeryHigh => run.integrate::<Weno5>(stepper, initial, target, hooks),
     }
+}
+
+/// What a running integration talks to besides its inputs.
+struct Hooks<'a> {
+    resume: Option<&'a Checkpoint>,
+    checkpoints: &'a mut dyn Checkpointer,
+    on_progress: &'a mut dyn FnMut(&Progress) -> bool,
 }
 
 /// Refuses inputs the solver cannot work with, before anything is allocated.
@@ -253,20 +298,35 @@ impl Run<'_> {
         mut stepper: Stepper,
         initial: &[f32],
         target: &[f32],
-        on_progress: &mut dyn FnMut(&Progress) -> bool,
+        hooks: Hooks,
     ) -> Result<(Vec<f32>, SolveReport), SolveError> {
+        let Hooks { resume, checkpoints, on_progress } = hooks;
         let horizon = self.cfg.horizon;
         let len = initial.len();
+        let per_step = (len * stepper.stages()) as u64;
+        let threshold = self.cfg.tolerance * convergence::value_scale(target);
         // The stepper reads whole SIMD widths past the end of a line: every array it reads carries
         // `TAIL` spare values.
-        let mut values = padded(initial);
-        let mut monitor = convergence::Monitor::new(initial);
-        let threshold = self.cfg.tolerance * convergence::value_scale(target);
-        let mut stable = 0usize;
-        let mut time = 0.0f64;
-        let mut steps = 0usize;
-        let mut next_check = 1.0f64;
-        let mut last: Option<convergence::Check> = None;
+        let (mut values, mut monitor);
+        let (mut stable, mut time, mut steps, mut next_check, mut last, mut cell_updates);
+        match resume {
+            Some(c) => {
+                values = padded(&c.values);
+                monitor = convergence::Monitor::from_snapshot(c.snapshot.clone());
+                (stable, time, steps, next_check, cell_updates) =
+                    (c.stable, c.time, c.step, c.next_check, c.cell_updates);
+                last = c.last.map(|(sign_changes, zero_level, residual)| convergence::Check {
+                    sign_changes,
+                    zero_level,
+                    residual,
+                });
+            }
+            None => {
+                values = padded(initial);
+                monitor = convergence::Monitor::new(initial);
+                (stable, time, steps, next_check, last, cell_updates) = (0, 0.0, 0, 1.0, None, 0);
+            }
+        }
         let mut stop = StopReason::HorizonReached;
         let progress = |time: f64, steps: usize, last: Option<convergence::Check>| Progress {
             fraction: (time / horizon).min(1.0),
@@ -284,6 +344,7 @@ impl Run<'_> {
             let h = if remaining <= self.dt * (1.0 + 1e-6) { remaining } else { self.dt };
             stepper.step::<S>(&mut values, h as f32, target);
             steps += 1;
+            cell_updates += per_step;
             time = if h == remaining { horizon } else { time + h };
             let mut converged = false;
             if time >= next_check - 1e-9 * self.dt {
@@ -304,6 +365,19 @@ impl Run<'_> {
                 stop = StopReason::Converged;
                 break;
             }
+            if time < horizon && checkpoints.due() {
+                checkpoints.save(CheckpointView {
+                    step: steps,
+                    time,
+                    dt: self.dt,
+                    next_check,
+                    stable,
+                    last: last.map(|c| (c.sign_changes, c.zero_level, c.residual)),
+                    cell_updates,
+                    values: &values[..len],
+                    snapshot: monitor.snapshot(),
+                });
+            }
         }
         let report = SolveReport {
             stop,
@@ -318,6 +392,9 @@ impl Run<'_> {
             allowed_sign_changes: last.map(|c| convergence::allowed(&c, self.cfg.tolerance)),
             stable_seconds: stable,
             seconds: self.started.elapsed().as_secs_f64(),
+            cell_updates,
+            resumed: resume.map(|c| Resumed { step: c.step, time: c.time }),
+            reused: false,
         };
         values.truncate(len);
         Ok((values, report))

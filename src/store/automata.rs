@@ -11,6 +11,7 @@ use sqlx::Row;
 use super::changes::ChangeKind;
 use super::error::{corrupt, over_cap, StoreError};
 use super::job_state::{new_job_id, JobRecord, JobRow, JobStatus, JOB_COLUMNS};
+use super::solves::FREE_UNUSED_SOLVES;
 use super::Store;
 use crate::spec::SpecDoc;
 
@@ -222,8 +223,9 @@ impl Store {
         Ok((items, total))
     }
 
-    /// Deletes an automaton with its job, grids and report, and logs the deletion for the other
-    /// processes. False when there was none.
+    /// Deletes an automaton with its job, grids, report and checkpoints, frees the stored solves
+    /// no other automaton uses, and logs the deletion for the other processes. False when there
+    /// was none.
     pub async fn delete_automaton(&self, id: &str) -> Result<bool, StoreError> {
         self.write(|| format!("the deletion of automaton {id}"), || self.delete_once(id)).await
     }
@@ -233,6 +235,7 @@ impl Store {
         write_tx!(self, tx => {
             let n = sqlx::query("DELETE FROM automata WHERE id = $1").bind(id).execute(&mut *tx).await?.rows_affected();
             if n > 0 {
+                sqlx::query(FREE_UNUSED_SOLVES).execute(&mut *tx).await?;
                 record_change!(tx, d, id, ChangeKind::Deleted);
             }
             tx.commit().await?;

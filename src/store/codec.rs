@@ -89,6 +89,31 @@ impl EncodedGrid {
     }
 }
 
+/// Compresses `raw` (zlib, fast) and returns it with the SHA-256 (hex) of `raw`: how the solve
+/// cache and checkpoints store their bytes.
+pub(super) fn pack(raw: &[u8]) -> (Vec<u8>, String) {
+    let checksum = hex(&Sha256::digest(raw));
+    let mut enc = flate2::write::ZlibEncoder::new(Vec::with_capacity(raw.len() / 2), flate2::Compression::fast());
+    enc.write_all(raw).expect("writing to memory cannot fail");
+    (enc.finish().expect("writing to memory cannot fail"), checksum)
+}
+
+/// Expands `pack`'s bytes and verifies their length and checksum; `what` names the record.
+pub(super) fn unpack(data: &[u8], checksum: &str, raw_bytes: usize, what: &str) -> Result<Vec<u8>, StoreError> {
+    let mut raw = Vec::with_capacity(raw_bytes);
+    flate2::read::ZlibDecoder::new(data)
+        .take(raw_bytes as u64 + 1)
+        .read_to_end(&mut raw)
+        .map_err(|e| corrupt(what, format!("its data cannot be decompressed ({e})")))?;
+    if raw.len() != raw_bytes {
+        return Err(corrupt(what, format!("it holds {} bytes, {raw_bytes} were expected", raw.len())));
+    }
+    if hex(&Sha256::digest(&raw)) != checksum {
+        return Err(corrupt(what, "checksum mismatch"));
+    }
+    Ok(raw)
+}
+
 pub(super) fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }

@@ -20,7 +20,8 @@
 //! The files follow the concerns: `location` (what `--db` names), `error` (errors and the
 //! classification of failed writes), `codec` (the grid encoding), `automata` (submit, list,
 //! delete), `job_state` (claim, heartbeat, finish, requeue, reclaim), `results` (grids and reports
-//! read back), `changes` (the change log every process follows) and `audit`; `sqlite` and
+//! read back), `solves` (the solve cache and checkpoints), `changes` (the change log every process
+//! follows) and `audit`; `sqlite` and
 //! `postgres` open their database and hold what only that database has.
 
 /// Runs `$body` with `$pool` bound to the store's pool, whichever the backend: the body is the
@@ -84,6 +85,7 @@ mod job_state;
 mod location;
 mod postgres;
 mod results;
+mod solves;
 mod sqlite;
 
 use std::future::Future;
@@ -101,6 +103,7 @@ pub use codec::{decode_synthesis, encode_synthesis, grid_bounds, EncodedGrid, En
 pub use error::StoreError;
 pub use job_state::{CancelOutcome, ClaimedJob, JobRecord, JobStatus, Reclaimed};
 pub use location::{StoreKind, StoreLocation};
+pub use solves::{PackedBytes, StoredCheckpoint, StoredSolve};
 
 use error::{write_failure, WriteFailure};
 

@@ -43,6 +43,8 @@ pub const MAX_ROUNDS: usize = 64;
 /// What step 2 needs: the automaton, its modes' local CBFs and its sampled guards, and where
 /// progress goes.
 pub(super) struct Step2<'a> {
+    /// Where every solve goes (computed, or taken from a store of finished solves).
+    pub runner: &'a dyn super::reuse::SolveRunner,
     pub aut: &'a Automaton,
     pub modes: &'a [ModeGrids],
     pub guards: &'a [Vec<f32>],
@@ -324,7 +326,8 @@ impl Step2<'_> {
         let l = sets.target;
         let initial = min_grids(previous.unwrap_or(h_q), &l);
         let mode = &aut.modes[t.from];
-        let (mut refined, report) = run_solve(aut, mode, &initial, &l, stage, slot, tracker, on_progress, self.cancel)?;
+        let (mut refined, report) =
+            run_solve(self.runner, aut, mode, &initial, &l, stage, slot, tracker, on_progress, self.cancel)?;
         if let Some(p) = previous {
             refined = min_grids(&refined, p);
         }

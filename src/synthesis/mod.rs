@@ -16,6 +16,7 @@ pub mod landing;
 mod repair;
 mod report;
 pub mod reserve;
+pub mod reuse;
 mod solve;
 pub mod switching;
 mod theorem2;
@@ -61,10 +62,20 @@ pub struct SynthesisProgress {
     pub residual: Option<f64>,
 }
 
-/// Runs Algorithm 1 on `aut`. `on_progress` may be called from several threads; `cancel` stops
-/// the synthesis within one solver step.
+/// Runs Algorithm 1 on `aut`, computing every solve. `on_progress` may be called from several
+/// threads; `cancel` stops the synthesis within one solver step.
 pub fn synthesize(
     aut: &Automaton,
+    on_progress: &(dyn Fn(&SynthesisProgress) + Sync),
+    cancel: &AtomicBool,
+) -> Result<Synthesis, SynthesisError> {
+    synthesize_with(aut, &reuse::Direct, on_progress, cancel)
+}
+
+/// `synthesize` with every solve handed to `runner` (which may reuse or resume it).
+pub fn synthesize_with(
+    aut: &Automaton,
+    runner: &dyn reuse::SolveRunner,
     on_progress: &(dyn Fn(&SynthesisProgress) + Sync),
     cancel: &AtomicBool,
 ) -> Result<Synthesis, SynthesisError> {
@@ -101,8 +112,18 @@ pub fn synthesize(
                         check_finite(grid, &samples, &mode.name, "constraint")?;
                         let target = tighten::tightened(grid, constraint, &samples);
                         let stage = format!("refine {}", mode.name);
-                        let (local, report) =
-                            run_solve(aut, mode, &initial, &target, &stage, slot, &tracker, on_progress, cancel)?;
+                        let (local, report) = run_solve(
+                            runner,
+                            aut,
+                            mode,
+                            &initial,
+                            &target,
+                            &stage,
+                            slot,
+                            &tracker,
+                            on_progress,
+                            cancel,
+                        )?;
                         Ok((ModeGrids { initial, local, safe: Vec::new() }, Some(SolveSummary::from(&report))))
                     }
                     _ => Ok((ModeGrids { local: initial.clone(), initial, safe: Vec::new() }, None)),
@@ -131,6 +152,7 @@ pub fn synthesize(
         check_finite(grid, g, &aut.modes[aut.transitions[k].from].name, "the guard")?;
     }
     let step2 = chain::Step2 {
+        runner,
         aut,
         modes: &modes,
         guards: &guards,

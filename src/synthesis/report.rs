@@ -6,7 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::levelset::{SolveReport, StopReason};
+use crate::levelset::{Resumed, SolveReport, StopReason};
 use crate::sets::count_inside;
 
 pub use super::repair::RepairSummary;
@@ -43,6 +43,16 @@ pub struct SolveSummary {
     /// Grid points whose sign changed over the last checked second.
     pub sign_changes_last_second: Option<usize>,
     pub seconds: f64,
+    /// Grid points updated over every Euler stage of every step.
+    #[serde(default)]
+    pub cell_updates: u64,
+    /// Taken from the store of finished solves (computed earlier, for this automaton or another
+    /// with the same solve) instead of computed.
+    #[serde(default)]
+    pub reused: bool,
+    /// Where the solve continued from a checkpoint after an interruption.
+    #[serde(default)]
+    pub resumed: Option<Resumed>,
 }
 
 impl From<&SolveReport> for SolveSummary {
@@ -90,6 +100,9 @@ impl From<&SolveReport> for SolveSummary {
             threshold: r.threshold,
             sign_changes_last_second: r.sign_changes_last_second,
             seconds: r.seconds,
+            cell_updates: r.cell_updates,
+            reused: r.reused,
+            resumed: r.resumed,
         }
     }
 }

@@ -1,9 +1,10 @@
 //! One level-set solve of a synthesis: every refinement (a mode's local CBF, a transition's refined
 //! CBF) goes through `run_solve`, the one place where a solve meets the solver, the control reserve,
-//! progress reporting and cancellation.
+//! progress reporting and cancellation, and is handed to the synthesis's `SolveRunner` (which may
+//! take it from a store of finished solves, or resume it from a checkpoint).
 //!
 //! Owns: that choke point and the progress shared by parallel solves. It must not decide which
-//! solves run or in what order: the synthesis does.
+//! solves run or in what order: the synthesis does; nor store anything: the runner does.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
@@ -11,6 +12,7 @@ use std::sync::Mutex;
 use crate::levelset::{self, SolveError, SolveReport};
 use crate::spec::{Automaton, Mode};
 
+use super::reuse::{SolveInputs, SolveRunner};
 use super::{reserve, SynthesisError, SynthesisProgress};
 
 pub(super) struct ProgressTracker {
@@ -27,9 +29,10 @@ impl ProgressTracker {
 }
 
 /// Runs one refinement: `initial` evolved backwards under `mode`'s dynamics (with the control
-/// reserve) against `target`, reporting progress into `slot` of `tracker`.
+/// reserve) against `target` by `runner`, reporting progress into `slot` of `tracker`.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn run_solve(
+    runner: &dyn SolveRunner,
     aut: &Automaton,
     mode: &Mode,
     initial: &[f32],
@@ -54,7 +57,8 @@ pub(super) fn run_solve(
         !cancel.load(Ordering::Relaxed)
     };
     let dynamics = reserve::Reserved::new(mode, reserve::RESERVE);
-    let result = levelset::solve(&aut.grid, &dynamics, initial, target, &aut.solver, &mut callback);
+    let inputs = SolveInputs { grid: &aut.grid, mode, dynamics: &dynamics, cfg: &aut.solver, initial, target };
+    let result = runner.run(&inputs, &mut callback);
     tracker.update(slot, 1.0);
     match result {
         Ok(r) => Ok(r),

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use hycbf::jobs::{JobConfig, Synthesizer};
 use hycbf::service::{self, ServiceConfig, ServiceError};
 use hycbf::store::StoreLocation;
-use hycbf::synthesis::{synthesize, SynthesisError, SynthesisProgress};
+use hycbf::synthesis::{synthesize_with, SynthesisError, SynthesisProgress};
 use serde_json::Value;
 
 /// What the injected synthesizer does, by spec name prefix:
@@ -28,7 +28,7 @@ pub struct TestSynth {
 impl TestSynth {
     pub fn synthesizer(&self) -> Synthesizer {
         let me = self.clone();
-        Arc::new(move |aut, progress: &(dyn Fn(&SynthesisProgress) + Sync), cancel: &AtomicBool| {
+        Arc::new(move |aut, runner, progress: &(dyn Fn(&SynthesisProgress) + Sync), cancel: &AtomicBool| {
             me.calls.fetch_add(1, Ordering::SeqCst);
             let wait_until = |done: &dyn Fn() -> bool| -> Result<(), SynthesisError> {
                 let mut step = 0;
@@ -54,7 +54,7 @@ impl TestSynth {
             } else if aut.name.starts_with("slow-") {
                 wait_until(&|| false)?;
             }
-            synthesize(aut, progress, cancel)
+            synthesize_with(aut, runner, progress, cancel)
         })
     }
 }
@@ -70,6 +70,7 @@ pub fn test_config(db: impl Into<StoreLocation>, synth: &TestSynth) -> ServiceCo
         synthesizer: synth.synthesizer(),
         heartbeat: Duration::from_millis(200),
         stale_after: Duration::from_secs(2),
+        checkpoint_every: hycbf::jobs::DEFAULT_CHECKPOINT_EVERY,
         poll: Duration::from_millis(100),
         max_attempts: 5,
         max_job_time: None,
