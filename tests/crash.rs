@@ -194,8 +194,17 @@ struct KillStats {
     /// Kills in the storing stage whose write had committed just before (the job kept that attempt).
     storing_committed: usize,
     /// Per kill of a running solve: the steps it had done (as last reported) and those done since
-    /// its last checkpoint, which the restart recomputes.
+    /// its last checkpoint, which the restart recomputes (none when the solve was kept already).
     lost: Vec<(i64, i64)>,
+}
+
+/// Whether `automaton_id`'s solve (the small ACC specs have one) is finished and kept in the
+/// store's solve cache, read while no server runs.
+async fn solve_kept(db: &TestDb, automaton_id: &str) -> bool {
+    let store = db.open().await;
+    let kept = scalar(&store, "SELECT COUNT(*) FROM solve_uses WHERE automaton_id = $1", &[automaton_id.into()]).await;
+    store.close().await;
+    kept > 0
 }
 
 /// The step of the latest checkpoint of `automaton_id`'s running solve (0 without one), read
@@ -240,7 +249,7 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once(db:
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("server.log");
     let c = client();
-    let workers = ["--workers", "2", "--checkpoint-secs", "0.25"];
+    let workers = ["--workers", "2", "--checkpoint-secs", "0.1"];
     let mut srv = start(&db, &log, &workers).await;
     let mut acked = Vec::new();
     let mut next = 0;
@@ -307,8 +316,9 @@ async fn sigkill_at_random_moments_loses_nothing_and_completes_each_job_once(db:
         }
         for j in running.iter().filter(|j| j.2.starts_with("refine")) {
             let a = acked.iter().find(|a| a.job_id == j.0).expect("a listed job");
-            let saved = checkpoint_step(&db, &a.id).await;
-            stats.lost.push((j.4, (j.4 - saved).max(0)));
+            // A solve kept in the store before the kill (its job still busy after it) loses nothing.
+            let lost = if solve_kept(&db, &a.id).await { 0 } else { (j.4 - checkpoint_step(&db, &a.id).await).max(0) };
+            stats.lost.push((j.4, lost));
         }
         srv = start(&db, &log, &workers).await;
     }

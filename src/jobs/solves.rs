@@ -18,6 +18,9 @@ use crate::levelset::{Checkpoint, CheckpointView, SolveReport};
 use crate::store::{PackedBytes, Store};
 use crate::synthesis::reuse::{SolveKey, SolveStore};
 
+/// The longest a finished solve waits for its checkpoint's write before it is kept.
+const KEEP_WAIT: Duration = Duration::from_secs(60);
+
 /// The store's solves and checkpoints as one automaton's synthesis sees them.
 pub struct StoreSolves {
     store: Store,
@@ -62,8 +65,10 @@ impl SolveStore for StoreSolves {
     }
 
     fn keep(&self, key: &SolveKey, values: &[f32], report: &SolveReport) {
-        // A checkpoint still being written could land after the solve and outlive it.
-        while self.writing.lock().unwrap_or_else(|e| e.into_inner()).contains(key) {
+        // A checkpoint still being written could land after the solve and outlive it; its write is
+        // bounded by the store's retries, and a stray one is refused once the solve is kept.
+        let waited = std::time::Instant::now();
+        while self.writing.lock().unwrap_or_else(|e| e.into_inner()).contains(key) && waited.elapsed() < KEEP_WAIT {
             std::thread::sleep(Duration::from_millis(2));
         }
         let hex = key.hex();
