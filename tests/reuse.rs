@@ -237,7 +237,9 @@ fn a_synthesis_interrupted_mid_solve_resumes_from_its_checkpoint_with_the_same_g
     assert!(at.step + 1 >= stop_at && at.step <= stop_at, "resumed at step {} for a stop at {stop_at}", at.step);
     assert_eq!(dry_ice.3, steps, "the resumed solve counts every step");
     assert!(!dry_ice.1);
-    assert!(s.iter().filter(|x| x.0 != "dry-ice").all(|x| x.2.is_none()));
+    // The local refinements had finished before the stop: they are taken whole from the store (the
+    // other transition, solved beside dry -> ice, may have been stopped and resumed too).
+    assert!(s.iter().filter(|x| x.0 == "dry" || x.0 == "ice").all(|x| x.1 && x.2.is_none()), "{s:?}");
 }
 
 /// A job run to its end on `store`, its solves going through the store.
