@@ -21,9 +21,12 @@ use hycbf_testkit::fixtures::acc;
 use serde_json::{json, Value};
 
 /// The ACC example on a small grid with both local CBFs refined and a second transition back
-/// from ice to dry, so that a synthesis has two local refinements and two transition solves.
+/// from ice to dry, under the paper's semantics, so that a synthesis has two local refinements and
+/// two transition solves (chained semantics would add rounds over the cycle, each a solve of its
+/// own inputs).
 fn two_way(name: &str, back_guard: &str) -> Value {
     let mut v = acc(name, [16, 21, 21], 5);
+    v["semantics"] = json!("paper");
     for m in v["modes"].as_array_mut().unwrap() {
         m["refine_cbf"] = json!(true);
     }
@@ -448,4 +451,23 @@ fn the_key_changes_with_each_input_and_not_with_names() {
     v["grid"]["hi"][0] = json!(121);
     assert_ne!(k, key(&automaton(&v), 0.0), "the grid does");
     assert_eq!(k.hex().len(), 64);
+}
+
+#[test]
+fn chained_rounds_over_a_cycle_are_reused_like_any_solve() {
+    let cancel = AtomicBool::new(false);
+    let memory = Memory::default();
+    let runner = Reusing(&memory);
+    let mut v = two_way("chained", "20 - p");
+    v["semantics"] = json!("chained");
+    let a = automaton(&v);
+    let cold = synthesize(&a, &|_| {}, &cancel).unwrap();
+    let first = synthesize_with(&a, &runner, &|_| {}, &cancel).unwrap();
+    assert_same_grids(&a, &cold, &first);
+    let kept = memory.kept.load(Ordering::SeqCst);
+    assert!(kept > 4, "the rounds over the cycle are solves of their own: {kept}");
+    let again = synthesize_with(&automaton(&v), &runner, &|_| {}, &cancel).unwrap();
+    assert_eq!(memory.kept.load(Ordering::SeqCst), kept, "every round taken from the store");
+    assert!(solves(&again.report).iter().all(|s| s.1), "{:?}", solves(&again.report));
+    assert_same_grids(&a, &cold, &again);
 }
