@@ -816,7 +816,9 @@ async fn a_job_killed_past_half_way_resumes_from_its_checkpoint_with_identical_g
     let log = dir.path().join("server.log");
     let c = client();
     let args = ["--workers", "1", "--checkpoint-secs", "0.2"];
-    let mut spec = acc("resume-after-kill", [51, 61, 61], 10.0);
+    // Long enough (about 2,000 steps) that the job's progress, written once a second, is seen
+    // between 60% and the end, and checkpoints (every 0.2 s) are written before it.
+    let mut spec = acc("resume-after-kill", [51, 61, 61], 40.0);
     spec["solver"]["stop_on_convergence"] = serde_json::json!(false);
     let srv = start(&db, &log, &args).await;
     let a = submit(&c, &srv, &spec).await;
