@@ -11,6 +11,12 @@
 //! Usage: `cargo run --release --example solve_bench -- SPEC.json [--transition 0] [--runs 3] [--out DIR]`.
 //! With `--out`, DIR receives `refined.npy` (the last run's result), `l.npy`, `initial.npy` and
 //! `summary.json`.
+//!
+//! With `--global`, the computed global CBF's solve instead (`l = min_q c_q`, the Hamiltonian
+//! minimised over every mode, `levelset::solve_min_over`), alternated run by run with the same
+//! target solved under each mode alone (`levelset::solve`), so the cost per point per stage of the
+//! solve over modes reads against the single-mode solve's on the same grid (`--out` then writes
+//! the global grid as `refined.npy`, and `l.npy`).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -19,7 +25,7 @@ use std::time::Instant;
 use clap::Parser;
 use serde_json::json;
 
-use hycbf::levelset::{self, SolveReport, SolverConfig, StopReason};
+use hycbf::levelset::{self, ControlAffine, SolveReport, SolverConfig, StopReason};
 use hycbf::sets::min_grids;
 use hycbf::spec::Automaton;
 use hycbf::ValueGrid;
@@ -38,6 +44,9 @@ struct Args {
     /// Folder for refined.npy, l.npy, initial.npy and summary.json.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Time the global CBF's solve over every mode against each mode's solve of the same target.
+    #[arg(long)]
+    global: bool,
 }
 
 fn main() -> ExitCode {
@@ -57,6 +66,9 @@ fn run(args: &Args) -> Result<(), String> {
     }
     let text = std::fs::read(&args.spec).map_err(|e| format!("cannot read {}: {e}", args.spec.display()))?;
     let aut = Automaton::from_json(&text).map_err(|e| format!("{}: {e}", args.spec.display()))?;
+    if args.global {
+        return run_global(args, &aut);
+    }
     let k = pick_transition(&aut, &args.transition)?;
     let t = &aut.transitions[k];
     let grid = &aut.grid;
@@ -155,6 +167,94 @@ fn run(args: &Args) -> Result<(), String> {
     println!("{summary}");
     if let Some(dir) = &args.out {
         write_outputs(dir, grid.shape(), &values, &l, &initial, &summary)?;
+    }
+    Ok(())
+}
+
+/// `--global`: per run, the solve over every mode, then each mode's solve of the same target.
+fn run_global(args: &Args, aut: &Automaton) -> Result<(), String> {
+    let grid = &aut.grid;
+    let mut l: Option<Vec<f32>> = None;
+    for mode in &aut.modes {
+        let c = mode.constraint.as_ref().ok_or_else(|| format!("mode `{}` has no constraint", mode.name))?;
+        let c = grid.sample(|x| c.eval(x));
+        l = Some(match l {
+            None => c,
+            Some(t) => min_grids(&t, &c),
+        });
+    }
+    let l = l.ok_or("the spec has no modes")?;
+    let mut cfg: SolverConfig = aut.solver.clone();
+    cfg.stop_on_convergence = false;
+    let points = grid.len();
+    let all: Vec<&dyn ControlAffine> = aut.modes.iter().map(|m| m as &dyn ControlAffine).collect();
+    // The solves: every mode at once, then each alone.
+    let mut solves: Vec<(String, Vec<&dyn ControlAffine>)> = vec![("min_over".into(), all.clone())];
+    for (q, m) in aut.modes.iter().enumerate() {
+        solves.push((format!("mode {}", m.name), vec![all[q]]));
+    }
+    let mut seconds: Vec<Vec<f64>> = vec![Vec::new(); solves.len()];
+    let mut reports: Vec<Option<SolveReport>> = vec![None; solves.len()];
+    let mut last_global: Option<Vec<f32>> = None;
+    for run in 0..args.runs {
+        for (k, (name, dynamics)) in solves.iter().enumerate() {
+            let load = loadavg();
+            let started = Instant::now();
+            let (values, report) = levelset::solve_min_over(grid, dynamics, &l, &l, &cfg, &mut |_| true)
+                .map_err(|e| format!("solving {name}: {e}"))?;
+            let s = started.elapsed().as_secs_f64();
+            seconds[k].push(s);
+            println!(
+                "{}",
+                json!({
+                    "run": run, "solve": name, "seconds": s, "steps": report.steps, "rk_stages": report.rk_stages,
+                    "dt": report.dt, "ns_per_point_per_stage": ns_per_point_stage(s, points, &report),
+                    "safe_fraction": values.iter().filter(|v| **v >= 0.0).count() as f64 / points as f64,
+                    "loadavg_before": load,
+                })
+            );
+            if k == 0 {
+                last_global = Some(values);
+            }
+            reports[k] = Some(report);
+        }
+    }
+    let per_solve: Vec<serde_json::Value> = solves
+        .iter()
+        .zip(&seconds)
+        .zip(&reports)
+        .map(|(((name, _), secs), report)| {
+            let report = report.as_ref().expect("every solve ran");
+            let med = median(secs);
+            json!({
+                "solve": name, "seconds": secs, "median_seconds": med, "steps": report.steps, "dt": report.dt,
+                "ns_per_point_per_stage": ns_per_point_stage(med, points, report),
+            })
+        })
+        .collect();
+    let single_median =
+        median(&per_solve[1..].iter().map(|v| v["ns_per_point_per_stage"].as_f64().unwrap_or(0.0)).collect::<Vec<_>>());
+    let global_cost = per_solve[0]["ns_per_point_per_stage"].as_f64().unwrap_or(0.0);
+    let summary = json!({
+        "summary": true,
+        "spec": args.spec.display().to_string(),
+        "name": aut.name,
+        "global": true,
+        "shape": grid.shape(),
+        "points": points,
+        "modes": aut.modes.len(),
+        "accuracy": cfg.accuracy.scheme(),
+        "horizon": cfg.horizon,
+        "solves": per_solve,
+        "min_over_cost_over_single_mode": global_cost / single_median,
+        "threads": rayon::current_num_threads(),
+        "peak_rss_kib": vm_kib("VmHWM:"),
+        "grid_bytes": grid.bytes_per_grid(),
+        "loadavg_after": loadavg(),
+    });
+    println!("{summary}");
+    if let (Some(dir), Some(values)) = (&args.out, &last_global) {
+        write_outputs(dir, grid.shape(), values, &l, &l, &summary)?;
     }
     Ok(())
 }

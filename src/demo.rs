@@ -223,7 +223,7 @@ pub fn run_case(
                     case,
                     controller: c,
                     result: None,
-                    note: Some("no global CBF: the modes' safe regions differ, so none exists".into()),
+                    note: Some("no global CBF: the spec has no global_cbf".into()),
                     speed: None,
                 });
             }

@@ -179,7 +179,8 @@ fn state_index(aut: &Automaton, param: &str, text: &str) -> Result<usize, Figure
     }
 }
 
-/// Every grid an automaton's synthesis stores: each mode's, then each transition's.
+/// Every grid an automaton's synthesis stores: each mode's, then each transition's, then
+/// `global` when the synthesis computes it.
 pub fn grid_keys(aut: &Automaton) -> Vec<GridKey> {
     let mut out = Vec::new();
     for m in &aut.modes {
@@ -192,15 +193,18 @@ pub fn grid_keys(aut: &Automaton) -> Vec<GridKey> {
             out.push(GridKey::transition(&aut.modes[t.from].name, &aut.modes[t.to].name, k));
         }
     }
+    if aut.computes_global_cbf() {
+        out.push(GridKey::automaton(GridKind::Global));
+    }
     out
 }
 
-/// Every grid name of an automaton: `MODE.KIND`, then `FROM-TO.KIND`.
+/// Every grid name of an automaton: `MODE.KIND`, then `FROM-TO.KIND`, then `global`.
 pub fn grid_names(aut: &Automaton) -> Vec<String> {
     grid_keys(aut).iter().map(GridKey::file_stem).collect()
 }
 
-/// Reads one grid name (`dry.safe`, `dry-ice.unsafe_switching`) against the automaton.
+/// Reads one grid name (`dry.safe`, `dry-ice.unsafe_switching`, `global`) against the automaton.
 pub fn parse_grid_name(aut: &Automaton, name: &str) -> Result<GridKey, String> {
     let known = || {
         let names = grid_names(aut);
@@ -211,8 +215,15 @@ pub fn parse_grid_name(aut: &Automaton, name: &str) -> Result<GridKey, String> {
     if let Some(key) = grid_keys(aut).into_iter().find(|k| k.file_stem() == name) {
         return Ok(key);
     }
+    if let Some(kind) = GridKind::parse_automaton(name) {
+        // `global`, the one automaton grid, exists only when the synthesis computes it.
+        return Err(format!(
+            "this automaton has no grid `{kind}` (its spec does not set `global_cbf: {{\"refine\": true}}`); {}",
+            known()
+        ));
+    }
     let Some((stem, kind)) = name.rsplit_once('.') else {
-        return Err(format!("`{name}` is not a grid name (MODE.KIND or FROM-TO.KIND); {}", known()));
+        return Err(format!("`{name}` is not a grid name (MODE.KIND, FROM-TO.KIND or global); {}", known()));
     };
     let has_mode = |m: &str| aut.mode_index(m).is_some();
     match stem.split_once('-') {

@@ -699,6 +699,95 @@ fn the_openapi_document_lists_every_error_code_and_the_statuses_every_route_shar
     }
 }
 
+async fn a_computed_global_cbf_is_a_grid_served_listed_filtered_and_simulated(db: TestDb) {
+    let synth = TestSynth::default();
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
+    let mut spec = small_acc("acc-global");
+    spec["global_cbf"] = json!({"refine": true});
+    let (id, _) = srv.synthesised(&spec).await;
+
+    let (s, aut) = srv.get(&format!("/v1/automata/{id}")).await;
+    assert_eq!(s, 200);
+    assert_eq!(aut["spec"]["global_cbf"], json!({"refine": true}));
+    let global = &aut["report"]["global"];
+    assert!(global["safe"]["count"].as_u64().unwrap() > 0, "{global}");
+    assert!(global["safe"]["fraction"].as_f64().unwrap() < 1.0, "{global}");
+    assert!(["converged", "horizon_reached"].contains(&global["solve"]["stop"].as_str().unwrap()), "{global}");
+
+    // Listed after the mode and transition grids, as the automaton's own grid.
+    let (_, list) = srv.get(&format!("/v1/automata/{id}/grids")).await;
+    let grids = list["grids"].as_array().unwrap();
+    assert_eq!(grids.len(), 2 * 3 + 4 + 1, "{list}");
+    let g = grids.last().unwrap();
+    assert_eq!((&g["kind"], &g["mode"], &g["to"]), (&json!("global"), &Value::Null, &Value::Null), "{g}");
+    assert_eq!(g["file"], "global.npy");
+    assert_eq!(g["url"], format!("/v1/automata/{id}/grids/global"));
+    assert_eq!(g["shape"], json!([16, 21, 21]));
+    let r = srv.client.get(srv.url(g["url"].as_str().unwrap())).send().await.unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["content-disposition"], "attachment; filename=\"global.npy\"");
+    let grid = ValueGrid::from_npy_bytes(&r.bytes().await.unwrap(), "download").unwrap();
+    let raw: Vec<u8> = grid.values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let digest: String = Sha256::digest(&raw).iter().map(|b| format!("{b:02x}")).collect();
+    assert_eq!(g["checksum"], digest);
+    assert_eq!(grid.values.iter().filter(|v| **v >= 0.0).count() as u64, global["safe"]["count"].as_u64().unwrap());
+    assert_eq!(srv.get(&format!("/v1/automata/{id}/grids/global.npy")).await.0, 200);
+    // No mode's listing holds it.
+    let (_, dry) = srv.get(&format!("/v1/automata/{id}/modes/dry/grids")).await;
+    assert!(dry["grids"].as_array().unwrap().iter().all(|g| g["kind"] != "global"), "{dry}");
+
+    // cbf: "global" enforces the grid with the current mode's dynamics; simulate likewise.
+    let q = json!({"mode": "ice", "state": [50.0, 20.0, 60.0], "u_nom": [0.0], "cbf": "global"});
+    let (s, f) = srv.post(&format!("/v1/automata/{id}/filter"), &q).await;
+    assert_eq!(s, 200, "{f}");
+    assert_eq!(f["constraints"][0]["cbf"], "global");
+    assert!(f["constraints"][0]["h"].as_f64().unwrap().is_finite(), "{f}");
+    let sim = json!({"mode": "dry", "state": [0.0, 22.0, 85.0], "controller": "global",
+                     "nominal": ["m*(30 - v)"], "dt": 0.05, "t_end": 2.0});
+    let (s, out) = srv.post(&format!("/v1/automata/{id}/simulate"), &sim).await;
+    assert_eq!(s, 200, "{out}");
+    assert_eq!(out["controller"], "global");
+
+    // An automaton whose spec gives its global CBF (or none) has no such grid; no other name is one.
+    let (given, _) = srv.synthesised(&small_acc("acc-given")).await;
+    let (s, e) = srv.get(&format!("/v1/automata/{given}/grids/global")).await;
+    assert_eq!((s, err_code(&e)), (404, "not_found"), "{e}");
+    assert!(e["error"]["message"].as_str().unwrap().contains("refine"), "{e}");
+    let (s, e) = srv.get(&format!("/v1/automata/{id}/grids/safe")).await;
+    assert_eq!((s, err_code(&e)), (404, "not_found"), "{e}");
+    assert!(e["error"]["message"].as_str().unwrap().contains("global"), "{e}");
+    let (_, list) = srv.get(&format!("/v1/automata/{given}/grids")).await;
+    assert!(list["grids"].as_array().unwrap().iter().all(|g| g["kind"] != "global"));
+}
+
+async fn a_global_cbf_that_is_neither_an_expression_nor_refine_true_is_a_422_with_its_path(db: TestDb) {
+    let synth = TestSynth::default();
+    let srv = Server::start_in(&db, &synth, |_| {}).await;
+    let cases: Vec<(Edit, &str, &str)> = vec![
+        (Box::new(|v| v["global_cbf"] = json!({"refine": "yes"})), "/global_cbf/refine", "wrong_type"),
+        (Box::new(|v| v["global_cbf"] = json!({"refine": false})), "/global_cbf/refine", "wrong_type"),
+        (Box::new(|v| v["global_cbf"] = json!({"refne": true})), "/global_cbf/refne", "unknown_field"),
+        (Box::new(|v| v["global_cbf"] = json!(7)), "/global_cbf", "wrong_type"),
+        (
+            Box::new(|v| {
+                v["global_cbf"] = json!({"refine": true});
+                v["modes"][0].as_object_mut().unwrap().remove("constraint");
+            }),
+            "/modes/0",
+            "missing_constraint",
+        ),
+    ];
+    for (edit, path, kind) in cases {
+        let mut spec = small_acc("global-broken");
+        edit(&mut spec);
+        let (s, e) = srv.post("/v1/automata", &spec).await;
+        assert_eq!(s, 422, "{path}: {e}");
+        assert_eq!(err_code(&e), "invalid_spec", "{e}");
+        assert_eq!((e["error"]["path"].as_str().unwrap(), e["error"]["kind"].as_str().unwrap()), (path, kind), "{e}");
+    }
+    assert_eq!(srv.total_automata().await, 0);
+}
+
 hycbf_testkit::store_tests!(
     post_poll_download_filter_and_simulate,
     invalid_specs_are_422_with_path_and_kind,
@@ -715,6 +804,8 @@ hycbf_testkit::store_tests!(
     a_corrupt_grid_is_a_500_that_says_so,
     the_filter_cache_evicts_the_least_recently_used,
     metrics_count_routes_statuses_latencies_and_jobs,
+    a_computed_global_cbf_is_a_grid_served_listed_filtered_and_simulated,
+    a_global_cbf_that_is_neither_an_expression_nor_refine_true_is_a_422_with_its_path,
 );
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

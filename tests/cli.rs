@@ -190,3 +190,40 @@ fn synth_refuses_an_invalid_spec_with_exit_2_and_stores_nothing() {
     assert!(err.contains("  at /modes/0/cbf"), "{err}");
     assert!(!db.exists(), "nothing stored for an invalid spec");
 }
+
+#[test]
+fn a_computed_global_cbf_is_validated_synthesised_and_exported_as_global_npy() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("hycbf.db");
+    let mut spec = small_acc("acc-cli-global");
+    spec["global_cbf"] = json!({"refine": true});
+    let file = write_json(dir.path(), "global.json", &spec);
+    let out = hycbf(&db, &["validate", file.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let s = text(&out.stdout);
+    assert!(s.contains("computed (grid `global`)"), "{s}");
+    assert!(s.contains("11 stored"), "{s}");
+
+    let out = hycbf(&db, &["synth", file.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let aut: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let id = aut["id"].as_str().unwrap().to_string();
+    let out_dir = dir.path().join("export");
+    let out = hycbf(&db, &["export", &id, out_dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("wrote 11 grids"), "{}", text(&out.stdout));
+    let global = ValueGrid::read_npy(&out_dir.join("global.npy")).unwrap();
+    assert_eq!(global.shape, vec![16, 21, 21]);
+    let inside = global.values.iter().filter(|v| **v >= 0.0).count();
+    assert_eq!(json!(inside), aut["report"]["global"]["safe"]["count"]);
+
+    let q = write_json(
+        dir.path(),
+        "q.json",
+        &json!({"mode": "dry", "state": [50.0, 25.0, 60.0], "u_nom": [0.0], "cbf": "global"}),
+    );
+    let out = hycbf(&db, &["filter", &id, q.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let f: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(f["constraints"][0]["cbf"], "global");
+}

@@ -1,7 +1,9 @@
 //! Closed-loop safety on the paper's extended Dubins car: on wet ground the car cannot turn as
 //! sharply, so local CBFs alone collide with the obstacle beyond the switch; the switch-aware
-//! refined CBFs do not. The full 50 x 50 x 41 x 20 example takes about a minute even in a release
-//! build, so it is `#[ignore]`d and run by `cargo test --release --test dubins -- --ignored`.
+//! refined CBFs do not, and the computed global CBF (`global_cbf: {"refine": true}`: the set the
+//! wet mode's weaker controls keep, valid in both modes) does not either. The full 50 x 50 x 41 x
+//! 20 example takes about two minutes even in a release build, so it is `#[ignore]`d and run by
+//! `cargo test --release --test dubins -- --ignored`.
 
 use std::sync::atomic::AtomicBool;
 
@@ -18,10 +20,23 @@ fn check(spec: &str) {
     let f = SafetyFilter::new(aut, &syn);
     let unaware = wire::simulate(&f, &dubins_scenario(ControllerDoc::SwitchUnaware)).unwrap();
     let aware = wire::simulate(&f, &dubins_scenario(ControllerDoc::SwitchAware)).unwrap();
-    for (name, r) in [("unaware", &unaware), ("aware", &aware)] {
+    let global = wire::simulate(&f, &dubins_scenario(ControllerDoc::Global)).unwrap();
+    for (name, r) in [("unaware", &unaware), ("aware", &aware), ("global", &global)] {
         println!("{name}: {:?} switches {:?}", r.metrics, r.switches);
     }
-    assert!(!f.has_global());
+    assert!(f.has_global(), "the example computes its global CBF");
+    // The global controller is safe in either mode. Its set is the wet mode's kernel (the same
+    // drift, U_wet inside U_dry): the nodes where they differ lie on its zero level, a fraction of
+    // a percent of the grid.
+    assert!(!global.metrics.violated, "the global CBF must not collide");
+    let (global_set, wet) = (syn.global.as_ref().unwrap(), &syn.modes[1].local);
+    let differ = global_set.iter().zip(wet).filter(|(g, w)| (**g >= 0.0) != (**w >= 0.0)).count();
+    println!("global vs wet's kernel: {differ} of {} nodes differ in sign", wet.len());
+    assert!(differ * 200 < wet.len(), "{differ} nodes differ");
+    println!(
+        "switch-aware: stopped {} at {:.2} s; global: stopped {} at {:.2} s",
+        aware.metrics.stopped, aware.metrics.t_final, global.metrics.stopped, global.metrics.t_final
+    );
     assert_eq!(unaware.switches.len(), 1, "switch-unaware must enter the wet surface");
     assert!(unaware.metrics.violated, "switch-unaware must collide after entering the wet surface");
     let t_switch = unaware.switches[0].t;

@@ -278,3 +278,41 @@ fn resets_and_semantics_are_checked_with_their_paths() {
     assert_ne!(paper.id(), chained.id());
     assert_eq!(paper.semantics, hycbf::spec::Semantics::Paper);
 }
+
+#[test]
+fn global_cbf_is_an_expression_or_refine_true_and_nothing_else() {
+    use hycbf::spec::{GlobalCbf, GlobalCbfDoc};
+    let given = check(&acc()).unwrap();
+    assert!(matches!(given.global_cbf, Some(GlobalCbf::Given(_))) && !given.computes_global_cbf());
+    let computed = check(&acc_with(|v| v["global_cbf"] = json!({"refine": true}))).unwrap();
+    assert!(matches!(computed.global_cbf, Some(GlobalCbf::Computed)) && computed.computes_global_cbf());
+    assert_eq!(computed.doc.global_cbf, Some(GlobalCbfDoc::Refine));
+    // It reads back from its canonical form, and differs from the given one.
+    let again = Automaton::from_json(computed.doc.canonical_json().as_bytes()).unwrap();
+    assert_eq!(again.id(), computed.id());
+    assert_ne!(computed.id(), given.id());
+    let none = check(&acc_with(|v| v["global_cbf"] = Value::Null)).unwrap();
+    assert!(none.global_cbf.is_none());
+
+    let e = expect(acc_with(|v| v["global_cbf"] = json!({"refine": "yes"})), K::WrongType, "/global_cbf/refine");
+    assert!(e.message.contains("true") && e.message.contains("yes"), "{}", e.message);
+    let e = expect(acc_with(|v| v["global_cbf"] = json!({"refine": false})), K::WrongType, "/global_cbf/refine");
+    assert!(e.message.contains("refine must be true"), "{}", e.message);
+    let e = expect(acc_with(|v| v["global_cbf"] = json!({"refne": true})), K::UnknownField, "/global_cbf/refne");
+    assert!(e.message.contains("refne") && e.message.contains("refine"), "{}", e.message);
+    expect(acc_with(|v| v["global_cbf"] = json!({"refine": true, "grid": 2})), K::UnknownField, "/global_cbf/grid");
+    let e = expect(acc_with(|v| v["global_cbf"] = json!({})), K::WrongType, "/global_cbf");
+    assert!(e.message.contains("refine"), "{}", e.message);
+    expect(acc_with(|v| v["global_cbf"] = json!(3)), K::WrongType, "/global_cbf");
+    expect(acc_with(|v| v["global_cbf"] = json!(["refine"])), K::WrongType, "/global_cbf");
+    // Computing it keeps every mode's constraint, so every mode needs one.
+    let e = expect(
+        acc_with(|v| {
+            v["global_cbf"] = json!({"refine": true});
+            v["modes"][1].as_object_mut().unwrap().remove("constraint");
+        }),
+        K::MissingConstraint,
+        "/modes/1",
+    );
+    assert!(e.message.contains("`ice`") && e.message.contains("constraint"), "{}", e.message);
+}

@@ -15,6 +15,7 @@ const KIND_HELP = {
   safe_switching: 'guard ∩ C_q ∩ C_q′',
   unsafe_switching: 'guard ∩ C_q minus C_q′',
   back_unsafe: 'states of C_q that cannot avoid it',
+  global: 'the computed global CBF: the set every mode can keep',
 };
 
 /** Node coordinate `i` of axis `k` of a grid description. */
@@ -172,7 +173,7 @@ export function renderSlices(root, doc) {
     const groups = new Map();
     for (const g of list.grids) {
       const name = g.file.replace(/\.npy$/, '');
-      const group = g.to ? `${g.mode} → ${g.to}` : `mode ${g.mode}`;
+      const group = g.to ? `${g.mode} → ${g.to}` : g.mode ? `mode ${g.mode}` : 'every mode';
       if (!groups.has(group)) groups.set(group, []);
       groups.get(group).push({ name, kind: g.kind });
     }

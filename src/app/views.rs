@@ -194,7 +194,8 @@ pub fn automaton_list(items: &[AutomatonSummary], total: i64, limit: i64, offset
 /// One item of `GET /v1/automata/{id}/grids`.
 #[derive(Debug, Clone, Serialize)]
 pub struct GridDoc {
-    pub mode: String,
+    /// The mode of a mode or transition grid; none for the automaton's own (`global`).
+    pub mode: Option<String>,
     /// The target mode of a transition grid.
     pub to: Option<String>,
     pub kind: GridKind,
@@ -207,7 +208,7 @@ pub struct GridDoc {
     pub checksum: String,
     pub bytes: usize,
     pub stored_bytes: usize,
-    /// The export file name (`dry.initial.npy`, `dry-ice.refined.npy`).
+    /// The export file name (`dry.initial.npy`, `dry-ice.refined.npy`, `global.npy`).
     pub file: String,
     pub url: String,
 }
@@ -215,6 +216,7 @@ pub struct GridDoc {
 /// The download path of a grid.
 pub fn grid_url(id: &str, m: &GridMeta) -> String {
     match &m.key.to {
+        None if m.key.kind.of_automaton() => format!("/v1/automata/{id}/grids/{}", m.key.kind),
         None => format!("/v1/automata/{id}/modes/{}/grids/{}", m.key.mode, m.key.kind),
         Some(to) => format!("/v1/automata/{id}/transitions/{}/{to}/grids/{}", m.key.mode, m.key.kind),
     }
@@ -222,7 +224,7 @@ pub fn grid_url(id: &str, m: &GridMeta) -> String {
 
 pub fn grid_doc(id: &str, m: &GridMeta) -> GridDoc {
     GridDoc {
-        mode: m.key.mode.clone(),
+        mode: (!m.key.kind.of_automaton()).then(|| m.key.mode.clone()),
         to: m.key.to.clone(),
         kind: m.key.kind,
         shape: m.shape.clone(),

@@ -7,7 +7,7 @@ use std::path::Path;
 use super::{read_file, write_stdout, CliError};
 use crate::app::{read_spec, SpecRejection};
 use crate::human::{human_bytes, thousands};
-use crate::spec::{Automaton, SpecLimits};
+use crate::spec::{Automaton, GlobalCbf, SpecLimits};
 use crate::synthesis::GridKind;
 
 /// Reads and validates a spec file with the default limits, as `POST /v1/automata` does.
@@ -25,7 +25,9 @@ pub fn summary(aut: &Automaton) -> String {
     let shape = aut.grid.shape();
     let points = aut.grid.len() as u128;
     let per_grid = points * 4;
-    let stored = (GridKind::MODE.len() * aut.modes.len() + GridKind::TRANSITION.len() * aut.transitions.len()) as u128;
+    let global = usize::from(aut.computes_global_cbf());
+    let stored =
+        (GridKind::MODE.len() * aut.modes.len() + GridKind::TRANSITION.len() * aut.transitions.len() + global) as u128;
     let mut s = String::new();
     let line = |s: &mut String, k: &str, v: String| s.push_str(&format!("  {k:<12}{v}\n"));
     s.push_str(&format!("{}: valid\n", d.name));
@@ -56,7 +58,12 @@ pub fn summary(aut: &Automaton) -> String {
         (_, None) => "chained, a cycle: rounds to the fixed point".to_string(),
     };
     line(&mut s, "semantics", semantics);
-    line(&mut s, "global cbf", if d.global_cbf.is_some() { "yes".into() } else { "no".into() });
+    let global_cbf = match &aut.global_cbf {
+        None => "no",
+        Some(GlobalCbf::Given(_)) => "yes",
+        Some(GlobalCbf::Computed) => "computed (grid `global`)",
+    };
+    line(&mut s, "global cbf", global_cbf.into());
     let axes: Vec<String> = aut
         .grid
         .axes()
@@ -79,9 +86,10 @@ pub fn summary(aut: &Automaton) -> String {
         &mut s,
         "grids",
         format!(
-            "{stored} stored ({} per mode, {} per transition): {} in all",
+            "{stored} stored ({} per mode, {} per transition{}): {} in all",
             GridKind::MODE.len(),
             GridKind::TRANSITION.len(),
+            if global > 0 { ", the global CBF" } else { "" },
             human_bytes(per_grid * stored)
         ),
     );

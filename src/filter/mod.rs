@@ -20,7 +20,7 @@ use thiserror::Error;
 use crate::barrier::{Barrier, BarrierError, GridBarrier};
 use crate::grid::MAX_AXES;
 use crate::levelset::ControlAffine;
-use crate::spec::Automaton;
+use crate::spec::{Automaton, GlobalCbf};
 use crate::synthesis::{ModeGrids, Synthesis, TransitionGrids};
 use qp::{BoxQp, QpError, QpStatus};
 
@@ -36,7 +36,7 @@ pub enum CbfChoice {
     SwitchAware,
     /// The mode's local CBF alone (switch-unaware).
     Local,
-    /// The automaton's global CBF.
+    /// The automaton's global CBF (given, or the computed grid `global`).
     Global,
 }
 
@@ -153,12 +153,18 @@ pub struct SafetyFilter {
 impl SafetyFilter {
     /// Builds the filter of a synthesis: a gradient grid for every grid CBF.
     pub fn new(automaton: Automaton, synthesis: &Synthesis) -> SafetyFilter {
-        SafetyFilter::from_grids(automaton, &synthesis.modes, &synthesis.transitions)
+        let global = synthesis.global.as_deref();
+        SafetyFilter::from_grids(automaton, &synthesis.modes, &synthesis.transitions, global)
     }
 
     /// Builds the filter from the grids of a synthesis (the checks of Theorem 2 build the same
-    /// filter before the report exists).
-    pub fn from_grids(automaton: Automaton, modes: &[ModeGrids], transitions: &[TransitionGrids]) -> SafetyFilter {
+    /// filter before the report exists); `global` is the computed global CBF, if there is one.
+    pub fn from_grids(
+        automaton: Automaton,
+        modes: &[ModeGrids],
+        transitions: &[TransitionGrids],
+        global: Option<&[f32]>,
+    ) -> SafetyFilter {
         let grid = automaton.grid.clone();
         let mut barriers = Vec::new();
         let mut locals = Vec::with_capacity(automaton.modes.len());
@@ -183,9 +189,14 @@ impl SafetyFilter {
             });
             mode_filters[t.from].switch_aware.push(SwitchBarrier { to: t.to, barrier: idx });
         }
-        let global = automaton.global_cbf.as_ref().map(|e| {
-            barriers.push(NamedBarrier { name: "global".into(), barrier: Barrier::Analytic(e.clone()) });
-            barriers.len() - 1
+        // A given global CBF is exact; a computed one is a grid like the refined CBFs.
+        let global = automaton.global_cbf.as_ref().and_then(|g| {
+            let barrier = match g {
+                GlobalCbf::Given(e) => Barrier::Analytic(e.clone()),
+                GlobalCbf::Computed => Barrier::Grid(GridBarrier::new(&grid, global?.to_vec())),
+            };
+            barriers.push(NamedBarrier { name: "global".into(), barrier });
+            Some(barriers.len() - 1)
         });
         SafetyFilter { automaton, barriers, modes: mode_filters, global }
     }

@@ -28,7 +28,7 @@ use crate::grid::{Grid, MAX_AXES};
 
 /// A coefficient array, stored only along the axes it varies on (dynamics often depend on a few
 /// states: the ACC's on the speed alone), with `TAIL` spare zeros.
-#[derive(Debug)]
+#[derive(Debug, PartialEq)]
 pub(crate) struct Coef {
     data: Vec<f32>,
     /// Element strides per axis, 0 on the axes it does not vary along.
@@ -40,7 +40,7 @@ pub(crate) struct Coef {
 impl Coef {
     /// Compresses a full C-order array on a grid of `shape`; with `along_last` it keeps every value
     /// along the last axis even where they are all the same.
-    fn compress(shape: &[usize], full: &[f32], along_last: bool) -> Coef {
+    pub(super) fn compress(shape: &[usize], full: &[f32], along_last: bool) -> Coef {
         let n = shape.len();
         let mut full_strides = [0usize; MAX_AXES];
         let mut s = 1;
@@ -125,7 +125,7 @@ pub(crate) struct Hamiltonian {
 }
 
 /// Points evaluated per parallel task during setup.
-const SETUP_CHUNK: usize = 2048;
+pub(super) const SETUP_CHUNK: usize = 2048;
 
 /// What the first pass over the dynamics learns.
 struct Survey {
@@ -155,7 +155,7 @@ impl Survey {
 }
 
 /// Whether `x` survives conversion to a finite `f32`.
-fn finite_f32(x: f64) -> bool {
+pub(super) fn finite_f32(x: f64) -> bool {
     x.is_finite() && x.abs() <= f32::MAX as f64
 }
 

@@ -10,6 +10,8 @@
 //! (`hamiltonian`), TVD-RK1/2/3 with a constant CFL time step (`time`), extrapolating or periodic
 //! boundaries (`lines`) and the near-zero-level convergence rule (`convergence`). A solve can hand
 //! its state to a `Checkpointer` after any step and be resumed from it bit for bit (`checkpoint`).
+//! `solve_min_over` (`min_over`) is the same solve with the Hamiltonian minimised over several
+//! modes' dynamics.
 //! It must not know about specs, modes, expressions, storage or HTTP: dynamics come in through the
 //! `ControlAffine` trait, values as flat C-order `f32` slices.
 //!
@@ -22,6 +24,7 @@ mod derivatives;
 mod hamiltonian;
 mod lanes;
 mod lines;
+mod min_over;
 mod time;
 
 use std::time::Instant;
@@ -34,6 +37,8 @@ use derivatives::{Eno2, Scheme, Upwind1, Weno3, Weno5};
 use hamiltonian::Hamiltonian;
 use lines::Lines;
 use time::Stepper;
+
+pub use min_over::solve_min_over;
 
 /// The accuracy ladder of the level-set toolboxes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -205,10 +210,7 @@ pub fn solve_resumable(
     let started = Instant::now();
     check_inputs(grid, dynamics, initial, target, cfg)?;
     let ham = Hamiltonian::build(grid, dynamics)?;
-    let dt = if ham.max_speed > 0.0 { cfg.cfl / ham.max_speed } else { cfg.horizon };
-    if !dt.is_finite() || dt <= 0.0 {
-        return Err(SolveError::Config(format!("the time step {dt} s is not usable; rescale the states")));
-    }
+    let dt = time_step(ham.max_speed, cfg)?;
     let stepper = Stepper::new(Lines::new(grid), ham, &grid.spacings(), cfg.accuracy.rk_stages());
     let resume = resume.filter(|c| {
         c.values.len() == grid.len()
@@ -217,14 +219,17 @@ pub fn solve_resumable(
             && c.time < cfg.horizon
             && c.values.iter().all(|v| v.is_finite())
     });
-    let run = Run { lines: Lines::new(grid), dt, cfg, started };
     let hooks = Hooks { resume, checkpoints, on_progress };
-    match cfg.accuracy {
-        Accuracy::Low => run.integrate::<Upwind1>(stepper, initial, target, hooks),
-        Accuracy::Medium => run.integrate::<Eno2>(stepper, initial, target, hooks),
-        Accuracy::High => run.integrate::<Weno3>(stepper, initial, target, hooks),
-        Accuracy::VeryHigh => run.integrate::<Weno5>(stepper, initial, target, hooks),
+    Run { lines: Lines::new(grid), dt, cfg, started }.run(stepper, initial, target, hooks)
+}
+
+/// The constant CFL time step for the largest speed `max_speed` (`max_x sum_i a_i(x) / dx_i`).
+fn time_step(max_speed: f64, cfg: &SolverConfig) -> Result<f64, SolveError> {
+    let dt = if max_speed > 0.0 { cfg.cfl / max_speed } else { cfg.horizon };
+    if !dt.is_finite() || dt <= 0.0 {
+        return Err(SolveError::Config(format!("the time step {dt} s is not usable; rescale the states")));
     }
+    Ok(dt)
 }
 
 /// What a running integration talks to besides its inputs.
@@ -293,6 +298,22 @@ struct Run<'a> {
 }
 
 impl Run<'_> {
+    /// Integrates with the scheme of the configured accuracy.
+    fn run(
+        &self,
+        stepper: Stepper,
+        initial: &[f32],
+        target: &[f32],
+        hooks: Hooks,
+    ) -> Result<(Vec<f32>, SolveReport), SolveError> {
+        match self.cfg.accuracy {
+            Accuracy::Low => self.integrate::<Upwind1>(stepper, initial, target, hooks),
+            Accuracy::Medium => self.integrate::<Eno2>(stepper, initial, target, hooks),
+            Accuracy::High => self.integrate::<Weno3>(stepper, initial, target, hooks),
+            Accuracy::VeryHigh => self.integrate::<Weno5>(stepper, initial, target, hooks),
+        }
+    }
+
     fn integrate<S: Scheme>(
         &self,
         mut stepper: Stepper,

@@ -5,8 +5,10 @@
 //! rayon task per chunk, each with its own preallocated scratch, so a stage allocates nothing.
 //! Per line, every axis the dynamics move along gets seven aligned stencil slices (neighbour
 //! lines, ghost lines at an edge, or shifted views of a padded copy for the last axis), so the
-//! per-point loops have no boundary branches and vectorise. It must not know about the
-//! dynamics' formulas, convergence or reporting.
+//! per-point loops have no boundary branches and vectorise. The Hamiltonian is one mode's
+//! (`hamiltonian`, evaluated here) or the minimum over several modes' (`min_over`, which
+//! evaluates its own line terms). It must not know about the dynamics' formulas, convergence or
+//! reporting.
 
 use rayon::prelude::*;
 
@@ -16,6 +18,7 @@ use super::hamiltonian::Hamiltonian;
 use super::lanes::Avx8;
 use super::lanes::Real;
 use super::lines::{fill_ghost, pad_line, Lines, Neighbour, TAIL};
+use super::min_over::MinOverModes;
 use crate::grid::MAX_AXES;
 
 /// How a stage combines its Euler update `e = u + dt * rate(u)` with a previous value.
@@ -41,14 +44,15 @@ struct Scratch {
     psum: Vec<f32>,
     /// `p · g_j` per control slot and point.
     sg: Vec<f32>,
+    /// The working lines of a Hamiltonian minimised over modes (`MinOverModes::work_lines`).
+    work: Vec<f32>,
     idx: [usize; MAX_AXES],
 }
 
-/// What every task of a stage reads.
-#[derive(Clone, Copy)]
-struct StageArgs<'a> {
+/// What every task of a stage reads; `H` is the Hamiltonian's coefficients.
+struct StageArgs<'a, H> {
     lines: &'a Lines,
-    ham: &'a Hamiltonian,
+    ham: &'a H,
     eps: &'a [f32],
     u: &'a [f32],
     mix: Mix<'a>,
@@ -56,11 +60,28 @@ struct StageArgs<'a> {
     target: Option<&'a [f32]>,
 }
 
+impl<H> Clone for StageArgs<'_, H> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<H> Copy for StageArgs<'_, H> {}
+
+/// The Hamiltonian a stepper evaluates.
+enum Rates {
+    /// One mode's dynamics.
+    Mode(Hamiltonian),
+    /// The minimum over several modes' (`min_over`).
+    MinOver(MinOverModes),
+}
+
 /// The TVD Runge-Kutta stepper with its stage buffers.
 pub(crate) struct Stepper {
     lines: Lines,
-    ham: Hamiltonian,
-    /// WENO regulariser per entry of `ham.axes`, scaled to undivided differences.
+    rates: Rates,
+    /// WENO regulariser per axis the Hamiltonian differentiates along (in its order), scaled to
+    /// undivided differences.
     eps: Vec<f32>,
     lines_per_chunk: usize,
     scratch: Vec<Scratch>,
@@ -73,17 +94,35 @@ pub(crate) struct Stepper {
 impl Stepper {
     /// Prepares a stepper of TVD-RK order `order` (1, 2 or 3) for grids of `lines`.
     pub fn new(lines: Lines, ham: Hamiltonian, spacing: &[f64], order: usize) -> Stepper {
-        let eps = ham
-            .axes
-            .iter()
-            .map(|t| (super::derivatives::WENO_EPS * spacing[t.axis] * spacing[t.axis]) as f32)
-            .collect();
+        let axes: Vec<usize> = ham.axes.iter().map(|t| t.axis).collect();
+        let slots = ham.shared_bounds.len();
+        Stepper::with(lines, Rates::Mode(ham), &axes, slots, 0, spacing, order)
+    }
+
+    /// As `new`, for the Hamiltonian minimised over several modes.
+    pub fn min_over(lines: Lines, modes: MinOverModes, spacing: &[f64], order: usize) -> Stepper {
+        let axes = modes.axes.clone();
+        let work = modes.work_lines();
+        Stepper::with(lines, Rates::MinOver(modes), &axes, 0, work, spacing, order)
+    }
+
+    /// `axes`: the axes the Hamiltonian differentiates along, in its order; `slots` shared
+    /// control lines and `work` working lines per task.
+    fn with(
+        lines: Lines,
+        rates: Rates,
+        axes: &[usize],
+        slots: usize,
+        work: usize,
+        spacing: &[f64],
+        order: usize,
+    ) -> Stepper {
+        let eps = axes.iter().map(|&k| (super::derivatives::WENO_EPS * spacing[k] * spacing[k]) as f32).collect();
         let width = lines.line_width();
         // Many more tasks than threads, so a thread that the OS pauses delays a stage little.
         let n_tasks = (16 * rayon::current_num_threads()).clamp(1, lines.n_lines);
         let lines_per_chunk = lines.n_lines.div_ceil(n_tasks);
         let n_chunks = lines.n_lines.div_ceil(lines_per_chunk);
-        let slots = ham.shared_bounds.len();
         let scratch = (0..n_chunks)
             .map(|_| Scratch {
                 padded: vec![0.0; width + 6],
@@ -91,6 +130,7 @@ impl Stepper {
                 acc: vec![0.0; width],
                 psum: vec![0.0; width],
                 sg: vec![0.0; slots * width],
+                work: vec![0.0; work * width],
                 idx: [0; MAX_AXES],
             })
             .collect();
@@ -104,7 +144,7 @@ impl Stepper {
             stage2: if order >= 3 { vec![0.0; total] } else { Vec::new() },
             avx2: detect_avx2(),
             lines,
-            ham,
+            rates,
         }
     }
 
@@ -143,21 +183,39 @@ impl Stepper {
 
     /// One Euler stage over the grid: `out = mix(u + dt * rate(u))`, then `min(out, target)`.
     fn stage<S: Scheme>(&mut self, u: &[f32], out: &mut [f32], mix: Mix, dt: f32, target: Option<&[f32]>) {
-        let args = StageArgs { lines: &self.lines, ham: &self.ham, eps: &self.eps, u, mix, dt, target };
         let lpc = self.lines_per_chunk;
         let chunk = lpc * self.lines.line_len;
         let out = &mut out[..self.lines.n_lines * self.lines.line_len];
         let avx2 = self.avx2;
-        out.par_chunks_mut(chunk).zip(self.scratch.par_iter_mut()).enumerate().for_each(|(c, (o, sc))| {
-            #[cfg(target_arch = "x86_64")]
-            if avx2 {
-                // SAFETY: `avx2` is true only when the running CPU reports AVX2 support.
-                unsafe { chunk_avx2::<S>(&args, c * lpc, o, sc) };
-                return;
+        let tasks = out.par_chunks_mut(chunk).zip(self.scratch.par_iter_mut()).enumerate();
+        match &self.rates {
+            Rates::Mode(ham) => {
+                let args = StageArgs { lines: &self.lines, ham, eps: &self.eps, u, mix, dt, target };
+                tasks.for_each(|(c, (o, sc))| {
+                    #[cfg(target_arch = "x86_64")]
+                    if avx2 {
+                        // SAFETY: `avx2` is true only when the running CPU reports AVX2 support.
+                        unsafe { chunk_avx2::<S>(&args, c * lpc, o, sc) };
+                        return;
+                    }
+                    let _ = avx2;
+                    chunk_body::<S, f32>(&args, c * lpc, o, sc);
+                });
             }
-            let _ = avx2;
-            chunk_body::<S, f32>(&args, c * lpc, o, sc);
-        });
+            Rates::MinOver(modes) => {
+                let args = StageArgs { lines: &self.lines, ham: modes, eps: &self.eps, u, mix, dt, target };
+                tasks.for_each(|(c, (o, sc))| {
+                    #[cfg(target_arch = "x86_64")]
+                    if avx2 {
+                        // SAFETY: as above.
+                        unsafe { chunk_min_over_avx2::<S>(&args, c * lpc, o, sc) };
+                        return;
+                    }
+                    let _ = avx2;
+                    chunk_min_over::<S, f32>(&args, c * lpc, o, sc);
+                });
+            }
+        }
     }
 }
 
@@ -175,8 +233,20 @@ fn detect_avx2() -> bool {
 /// The chunk kernel compiled for AVX2 (eight `f32` lanes).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn chunk_avx2<S: Scheme>(args: &StageArgs, first_line: usize, out: &mut [f32], sc: &mut Scratch) {
+unsafe fn chunk_avx2<S: Scheme>(args: &StageArgs<Hamiltonian>, first_line: usize, out: &mut [f32], sc: &mut Scratch) {
     chunk_body::<S, Avx8>(args, first_line, out, sc);
+}
+
+/// `chunk_min_over` compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn chunk_min_over_avx2<S: Scheme>(
+    args: &StageArgs<MinOverModes>,
+    first_line: usize,
+    out: &mut [f32],
+    sc: &mut Scratch,
+) {
+    chunk_min_over::<S, Avx8>(args, first_line, out, sc);
 }
 
 /// What an axis pass does besides adding its Lax-Friedrichs terms.
@@ -188,14 +258,14 @@ const SUM: u8 = 2;
 
 /// One task of a stage: the lines `first_line..` whose outputs are `out`.
 #[inline(always)]
-fn chunk_body<S: Scheme, R: Real>(args: &StageArgs, first_line: usize, out: &mut [f32], sc: &mut Scratch) {
+fn chunk_body<S: Scheme, R: Real>(args: &StageArgs<Hamiltonian>, first_line: usize, out: &mut [f32], sc: &mut Scratch) {
     let StageArgs { lines, ham, eps, u, mix, dt, target } = *args;
     let len = lines.line_len;
     // Every per-point loop but the last runs over whole SIMD widths; the arrays it reads have spare
     // elements beyond the grid (`TAIL`), and what it computes for them is never stored.
     let width = lines.line_width();
     let last = lines.ndim() - 1;
-    let Scratch { padded, ghosts, acc, psum, sg, idx } = sc;
+    let Scratch { padded, ghosts, acc, psum, sg, idx, .. } = sc;
     let acc = &mut acc[..width];
     let psum = &mut psum[..width];
     lines.line_index(first_line, idx);
@@ -212,53 +282,7 @@ fn chunk_body<S: Scheme, R: Real>(args: &StageArgs, first_line: usize, out: &mut
         }
         for (ai, terms) in ham.axes.iter().enumerate() {
             let k = terms.axis;
-            let stencil: [&[f32]; 7];
-            if k == last {
-                // The line and the spare values after it (`TAIL`), then its ghost cells.
-                let line = &u[base..base + width];
-                for i in (0..width).step_by(R::N) {
-                    R::load(line, i).store(&mut padded[3..], i);
-                }
-                pad_line(padded, len, S::PAD, lines.periodic[k]);
-                let p: &[f32] = padded;
-                stencil = [
-                    &p[0..width],
-                    &p[1..1 + width],
-                    &p[2..2 + width],
-                    &p[3..3 + width],
-                    &p[4..4 + width],
-                    &p[5..5 + width],
-                    &p[6..6 + width],
-                ];
-            } else if idx[k] >= S::PAD && idx[k] + S::PAD < lines.shape[k] {
-                // Away from the edges of axis k every neighbour line is in the grid.
-                let stride = lines.strides[k] as isize;
-                let at = |off: isize| -> &[f32] {
-                    let b = if off.unsigned_abs() <= S::PAD { (base as isize + off * stride) as usize } else { base };
-                    &u[b..b + width]
-                };
-                stencil = [at(-3), at(-2), at(-1), at(0), at(1), at(2), at(3)];
-            } else {
-                let mut src = [Neighbour::Line(base); 7];
-                for off in 1..=S::PAD {
-                    src[3 - off] = lines.neighbour(k, idx[k], base, -(off as isize));
-                    src[3 + off] = lines.neighbour(k, idx[k], base, off as isize);
-                }
-                for (s, n) in src.iter().enumerate() {
-                    if let Neighbour::Ghost { edge, inner, cells } = *n {
-                        let (e, i) = (&u[edge..edge + width], &u[inner..inner + width]);
-                        fill_ghost(&mut ghosts[s * width..(s + 1) * width], e, i, cells);
-                    }
-                }
-                let g: &[f32] = ghosts;
-                let pick = |s: usize| -> &[f32] {
-                    match src[s] {
-                        Neighbour::Line(b) => &u[b..b + width],
-                        Neighbour::Ghost { .. } => &g[s * width..(s + 1) * width],
-                    }
-                };
-                stencil = [pick(0), pick(1), pick(2), pick(3), pick(4), pick(5), pick(6)];
-            }
+            let stencil = stencil::<S, R>(lines, u, k, base, idx, padded, ghosts);
             let here = &idx[..last];
             let terms_at = Terms {
                 plus: terms.plus.line(here, width),
@@ -304,20 +328,125 @@ fn chunk_body<S: Scheme, R: Real>(args: &StageArgs, first_line: usize, out: &mut
                 acc[i] += if a > b { a } else { b };
             }
         }
-        let uu = &u[base..base + len];
-        let acc = &acc[..len];
-        let t = target.map(|t| &t[base..base + len]);
-        match (mix, t) {
-            (Mix::Fresh, None) => finish::<false>(o, uu, acc, dt, &[], 0.0, 1.0, &[]),
-            (Mix::Fresh, Some(t)) => finish::<true>(o, uu, acc, dt, &[], 0.0, 1.0, t),
-            (Mix::KeepOwn { keep, new }, None) => finish_own::<false>(o, uu, acc, dt, keep, new, &[]),
-            (Mix::KeepOwn { keep, new }, Some(t)) => finish_own::<true>(o, uu, acc, dt, keep, new, t),
-            (Mix::Keep { other, keep, new }, None) => {
-                finish::<false>(o, uu, acc, dt, &other[base..base + len], keep, new, &[])
+        finish_line(o, u, base, acc, mix, dt, target);
+    }
+}
+
+/// One task of a stage for the Hamiltonian minimised over modes: the lines `first_line..` whose
+/// outputs are `out`.
+#[inline(always)]
+fn chunk_min_over<S: Scheme, R: Real>(
+    args: &StageArgs<MinOverModes>,
+    first_line: usize,
+    out: &mut [f32],
+    sc: &mut Scratch,
+) {
+    let StageArgs { lines, ham: modes, eps, u, mix, dt, target } = *args;
+    let len = lines.line_len;
+    let width = lines.line_width();
+    let last = lines.ndim() - 1;
+    let Scratch { padded, ghosts, acc, work, idx, .. } = sc;
+    let acc = &mut acc[..width];
+    lines.line_index(first_line, idx);
+    for (li, o) in out.chunks_exact_mut(len).enumerate() {
+        let base = (first_line + li) * len;
+        if li > 0 {
+            lines.advance(idx);
+        }
+        for i in (0..width).step_by(R::N) {
+            R::splat(0.0).store(acc, i);
+        }
+        for (slot, &k) in modes.axes.iter().enumerate() {
+            let stencil = stencil::<S, R>(lines, u, k, base, idx, padded, ghosts);
+            modes.axis_pass::<S, R>(slot, &stencil, eps[slot], &idx[..last], acc, work);
+        }
+        modes.combine::<R>(&idx[..last], acc, work);
+        finish_line(o, u, base, acc, mix, dt, target);
+    }
+}
+
+/// The seven values around every point of the line starting at `base` along axis `k`, as
+/// `width`-long slices: shifted views of a padded copy for the last axis, neighbour lines away
+/// from an edge, ghost lines at one. `idx` indexes the line on the axes before the last.
+#[inline(always)]
+fn stencil<'a, S: Scheme, R: Real>(
+    lines: &Lines,
+    u: &'a [f32],
+    k: usize,
+    base: usize,
+    idx: &[usize],
+    padded: &'a mut [f32],
+    ghosts: &'a mut [f32],
+) -> [&'a [f32]; 7] {
+    let len = lines.line_len;
+    let width = lines.line_width();
+    let last = lines.ndim() - 1;
+    if k == last {
+        // The line and the spare values after it (`TAIL`), then its ghost cells.
+        let line = &u[base..base + width];
+        for i in (0..width).step_by(R::N) {
+            R::load(line, i).store(&mut padded[3..], i);
+        }
+        pad_line(padded, len, S::PAD, lines.periodic[k]);
+        let p: &'a [f32] = padded;
+        [
+            &p[0..width],
+            &p[1..1 + width],
+            &p[2..2 + width],
+            &p[3..3 + width],
+            &p[4..4 + width],
+            &p[5..5 + width],
+            &p[6..6 + width],
+        ]
+    } else if idx[k] >= S::PAD && idx[k] + S::PAD < lines.shape[k] {
+        // Away from the edges of axis k every neighbour line is in the grid.
+        let stride = lines.strides[k] as isize;
+        let at = |off: isize| -> &'a [f32] {
+            let b = if off.unsigned_abs() <= S::PAD { (base as isize + off * stride) as usize } else { base };
+            &u[b..b + width]
+        };
+        [at(-3), at(-2), at(-1), at(0), at(1), at(2), at(3)]
+    } else {
+        let mut src = [Neighbour::Line(base); 7];
+        for off in 1..=S::PAD {
+            src[3 - off] = lines.neighbour(k, idx[k], base, -(off as isize));
+            src[3 + off] = lines.neighbour(k, idx[k], base, off as isize);
+        }
+        for (s, n) in src.iter().enumerate() {
+            if let Neighbour::Ghost { edge, inner, cells } = *n {
+                let (e, i) = (&u[edge..edge + width], &u[inner..inner + width]);
+                fill_ghost(&mut ghosts[s * width..(s + 1) * width], e, i, cells);
             }
-            (Mix::Keep { other, keep, new }, Some(t)) => {
-                finish::<true>(o, uu, acc, dt, &other[base..base + len], keep, new, t)
+        }
+        let g: &'a [f32] = ghosts;
+        let pick = |s: usize| -> &'a [f32] {
+            match src[s] {
+                Neighbour::Line(b) => &u[b..b + width],
+                Neighbour::Ghost { .. } => &g[s * width..(s + 1) * width],
             }
+        };
+        [pick(0), pick(1), pick(2), pick(3), pick(4), pick(5), pick(6)]
+    }
+}
+
+/// Writes one line of a stage's output `o` from the rates `acc` of the line starting at `base`:
+/// the Euler update of `u`, mixed as `mix` says, then `min(o, target)` when there is a target.
+#[inline(always)]
+fn finish_line(o: &mut [f32], u: &[f32], base: usize, acc: &[f32], mix: Mix, dt: f32, target: Option<&[f32]>) {
+    let len = o.len();
+    let uu = &u[base..base + len];
+    let acc = &acc[..len];
+    let t = target.map(|t| &t[base..base + len]);
+    match (mix, t) {
+        (Mix::Fresh, None) => finish::<false>(o, uu, acc, dt, &[], 0.0, 1.0, &[]),
+        (Mix::Fresh, Some(t)) => finish::<true>(o, uu, acc, dt, &[], 0.0, 1.0, t),
+        (Mix::KeepOwn { keep, new }, None) => finish_own::<false>(o, uu, acc, dt, keep, new, &[]),
+        (Mix::KeepOwn { keep, new }, Some(t)) => finish_own::<true>(o, uu, acc, dt, keep, new, t),
+        (Mix::Keep { other, keep, new }, None) => {
+            finish::<false>(o, uu, acc, dt, &other[base..base + len], keep, new, &[])
+        }
+        (Mix::Keep { other, keep, new }, Some(t)) => {
+            finish::<true>(o, uu, acc, dt, &other[base..base + len], keep, new, t)
         }
     }
 }

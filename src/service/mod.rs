@@ -49,6 +49,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/v1/automata/{id}"),
     ("DELETE", "/v1/automata/{id}"),
     ("GET", "/v1/automata/{id}/grids"),
+    ("GET", "/v1/automata/{id}/grids/{kind}"),
     ("GET", "/v1/automata/{id}/modes/{mode}/grids"),
     ("GET", "/v1/automata/{id}/modes/{mode}/grids/{kind}"),
     ("GET", "/v1/automata/{id}/modes/{mode}/values"),
@@ -167,6 +168,7 @@ pub fn router(app: AppState) -> Router {
         .route("/v1/automata", post(r::post_automaton).get(r::list_automata))
         .route("/v1/automata/{id}", get(r::get_automaton).delete(r::delete_automaton))
         .route("/v1/automata/{id}/grids", get(r::list_grids))
+        .route("/v1/automata/{id}/grids/{kind}", get(r::automaton_grid))
         .route("/v1/automata/{id}/modes/{mode}/grids", get(r::list_mode_grids))
         .route("/v1/automata/{id}/modes/{mode}/grids/{kind}", get(r::mode_grid))
         .route("/v1/automata/{id}/modes/{mode}/values", get(r::mode_values))

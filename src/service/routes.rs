@@ -239,12 +239,28 @@ pub async fn list_grids(State(app): State<AppState>, Path(id): Path<String>) -> 
     grid_listing(&app, &id, |_| true, None).await
 }
 
+/// `GET /v1/automata/{id}/grids/{kind}`: one of the automaton's own grids (`global`).
+pub async fn automaton_grid(
+    State(app): State<AppState>,
+    Path((id, kind)): Path<(String, String)>,
+) -> Result<Response, ApiError> {
+    let name = strip_npy(&kind);
+    let Some(kind) = GridKind::parse_automaton(name) else {
+        return Err(ApiError::NotFound(format!(
+            "there is no automaton grid `{name}`; an automaton may have {} (mode and transition grids are under \
+             /modes/{{mode}}/grids and /transitions/{{from}}/{{to}}/grids)",
+            GridKind::list(&GridKind::AUTOMATON)
+        )));
+    };
+    serve_grid(&app, &id, GridKey::automaton(kind)).await
+}
+
 pub async fn list_mode_grids(
     State(app): State<AppState>,
     Path((id, mode)): Path<(String, String)>,
 ) -> Result<Response, ApiError> {
     let what = format!("mode `{mode}`");
-    grid_listing(&app, &id, |k| k.to.is_none() && k.mode == mode, Some(what)).await
+    grid_listing(&app, &id, |k| k.to.is_none() && !k.kind.of_automaton() && k.mode == mode, Some(what)).await
 }
 
 pub async fn list_transition_grids(
@@ -352,6 +368,7 @@ async fn missing_grid(app: &AppState, id: &str, key: &GridKey) -> Result<String,
     let (mut modes, mut pairs): (Vec<&str>, Vec<String>) = (Vec::new(), Vec::new());
     for m in &metas {
         match &m.key.to {
+            None if m.key.kind.of_automaton() => {}
             None if !modes.contains(&m.key.mode.as_str()) => modes.push(&m.key.mode),
             Some(to) if !pairs.contains(&format!("{}/{to}", m.key.mode)) => pairs.push(format!("{}/{to}", m.key.mode)),
             _ => {}
@@ -359,6 +376,10 @@ async fn missing_grid(app: &AppState, id: &str, key: &GridKey) -> Result<String,
     }
     let lists = format!("GET /v1/automata/{id}/grids lists its grids");
     Ok(match &key.to {
+        None if key.kind.of_automaton() => format!(
+            "automaton {id} has no grid `{}`: its spec does not ask for it (`global_cbf: {{\"refine\": true}}`); {lists}",
+            key.kind
+        ),
         None => {
             let said = format!("automaton {id} has no mode `{}`", key.mode);
             format!("{}; {lists}", crate::suggest::unknown(&said, &key.mode, &modes, "its modes are"))

@@ -89,6 +89,16 @@ pub enum Semantics {
     Paper,
 }
 
+/// The automaton's global CBF (one CBF for every mode, the paper's baseline).
+#[derive(Debug, Clone)]
+pub enum GlobalCbf {
+    /// An expression the spec gives, trusted as a CBF in every mode.
+    Given(Expr),
+    /// Computed by the synthesis (`{"refine": true}`): the grid `global`, the largest set every
+    /// mode can keep inside every mode's `constraint` (each mode has one).
+    Computed,
+}
+
 /// A validated, compiled hybrid automaton.
 #[derive(Debug, Clone)]
 pub struct Automaton {
@@ -98,7 +108,7 @@ pub struct Automaton {
     pub params: Vec<(String, f64)>,
     pub modes: Vec<Mode>,
     pub transitions: Vec<Transition>,
-    pub global_cbf: Option<Expr>,
+    pub global_cbf: Option<GlobalCbf>,
     pub semantics: Semantics,
     pub grid: Grid,
     pub solver: SolverConfig,
@@ -126,6 +136,11 @@ impl Automaton {
     /// Indices of the transitions out of mode `q`.
     pub fn outgoing(&self, q: usize) -> impl Iterator<Item = usize> + '_ {
         self.transitions.iter().enumerate().filter(move |(_, t)| t.from == q).map(|(k, _)| k)
+    }
+
+    /// Whether the synthesis computes the global CBF (the grid `global`).
+    pub fn computes_global_cbf(&self) -> bool {
+        matches!(self.global_cbf, Some(GlobalCbf::Computed))
     }
 
     /// The content id of this automaton (the hash of its canonical spec).

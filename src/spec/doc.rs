@@ -26,7 +26,7 @@ pub struct SpecDoc {
     #[serde(default)]
     pub transitions: Vec<TransitionDoc>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub global_cbf: Option<String>,
+    pub global_cbf: Option<GlobalCbfDoc>,
     /// What each transition is refined against (docs/contract.md, "The spec"). Left out of the
     /// canonical form when it is the default, so a spec that does not name it keeps its id.
     #[serde(default, skip_serializing_if = "SemanticsDoc::is_default")]
@@ -160,6 +160,90 @@ impl Default for SolverDoc {
             cfl: default_cfl(),
             stop_on_convergence: true,
         }
+    }
+}
+
+/// `global_cbf`: one CBF for every mode, either an expression (trusted, as a mode's `cbf` is) or
+/// `{"refine": true}`, computed by the solver as the largest set every mode can keep inside every
+/// mode's `constraint`. Anything else is refused with the path of what is wrong.
+#[derive(Debug, Clone, PartialEq)]
+pub enum GlobalCbfDoc {
+    Expr(String),
+    Refine,
+}
+
+impl Serialize for GlobalCbfDoc {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        match self {
+            GlobalCbfDoc::Expr(e) => s.serialize_str(e),
+            GlobalCbfDoc::Refine => {
+                let mut map = s.serialize_map(Some(1))?;
+                map.serialize_entry("refine", &true)?;
+                map.end()
+            }
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for GlobalCbfDoc {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = GlobalCbfDoc;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str(r#"an expression string or {"refine": true}"#)
+            }
+            fn visit_str<E: de::Error>(self, v: &str) -> Result<GlobalCbfDoc, E> {
+                Ok(GlobalCbfDoc::Expr(v.to_string()))
+            }
+            fn visit_map<A: de::MapAccess<'de>>(self, mut map: A) -> Result<GlobalCbfDoc, A::Error> {
+                let mut refine = false;
+                while let Some(key) = map.next_key::<String>()? {
+                    // Read through the value, so that an error carries the key in its path.
+                    if key == "refine" && !refine {
+                        map.next_value_seed(RefineTrue)?;
+                        refine = true;
+                    } else if key == "refine" {
+                        return Err(de::Error::duplicate_field("refine"));
+                    } else {
+                        map.next_value_seed(UnknownKey(key))?;
+                    }
+                }
+                if refine {
+                    Ok(GlobalCbfDoc::Refine)
+                } else {
+                    Err(de::Error::missing_field("refine"))
+                }
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// The value of `refine`: `true` and nothing else.
+struct RefineTrue;
+
+impl<'de> de::DeserializeSeed<'de> for RefineTrue {
+    type Value = ();
+    fn deserialize<D: Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+        if bool::deserialize(d)? {
+            Ok(())
+        } else {
+            Err(de::Error::custom(
+                r#"refine must be true ({"refine": true} computes the global CBF; leave global_cbf out for none)"#,
+            ))
+        }
+    }
+}
+
+/// A key of `{"refine": true}` that is not `refine`: refused as an unknown field at its own path.
+struct UnknownKey(String);
+
+impl<'de> de::DeserializeSeed<'de> for UnknownKey {
+    type Value = ();
+    fn deserialize<D: Deserializer<'de>>(self, _d: D) -> Result<(), D::Error> {
+        Err(de::Error::unknown_field(&self.0, &["refine"]))
     }
 }
 

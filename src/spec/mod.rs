@@ -19,8 +19,10 @@ mod modes;
 mod transitions;
 mod validate;
 
-pub use automaton::{Automaton, Mode, Semantics, Transition};
-pub use doc::{AccuracyDoc, GridDoc, ModeDoc, NumberOrExpr, SemanticsDoc, SolverDoc, SpecDoc, TransitionDoc};
+pub use automaton::{Automaton, GlobalCbf, Mode, Semantics, Transition};
+pub use doc::{
+    AccuracyDoc, GlobalCbfDoc, GridDoc, ModeDoc, NumberOrExpr, SemanticsDoc, SolverDoc, SpecDoc, TransitionDoc,
+};
 pub use error::{SpecError, SpecErrorKind, SpecLimits};
 
 pub(crate) use doc::pointer_from_path;

@@ -10,13 +10,13 @@
 
 use std::collections::HashSet;
 
-use super::automaton::{Automaton, Mode, Semantics, Transition};
+use super::automaton::{Automaton, GlobalCbf, Mode, Semantics, Transition};
 use super::compile::{check_identifier, Compiler};
-use super::doc::{AccuracyDoc, SemanticsDoc, SolverDoc, SpecDoc};
+use super::doc::{AccuracyDoc, GlobalCbfDoc, SemanticsDoc, SolverDoc, SpecDoc};
 use super::error::{escape_pointer, SpecError, SpecErrorKind as K, SpecLimits};
 use super::modes::compile_modes;
 use super::transitions::{check_resets_on_grid, compile_transitions};
-use crate::expr::{Expr, Scope};
+use crate::expr::Scope;
 use crate::grid::{Axis, Grid, GridError, MAX_AXES};
 use crate::human::human_bytes;
 use crate::levelset::{Accuracy, SolverConfig};
@@ -38,10 +38,11 @@ impl Automaton {
 
         let modes = compile_modes(&doc, &compiler, &constants)?;
         let transitions = compile_transitions(&doc, &modes, &compiler, limits.max_set_depth)?;
-        let global_cbf = compile_global_cbf(&doc, &compiler)?;
+        let global_cbf = compile_global_cbf(&doc, &modes, &compiler)?;
         let grid = build_grid(&doc, limits)?;
         check_resets_on_grid(&transitions, &grid)?;
-        check_total_points(&modes, &transitions, &grid, limits)?;
+        let computed_global = matches!(global_cbf, Some(GlobalCbf::Computed));
+        check_total_points(&modes, &transitions, computed_global, &grid, limits)?;
         let solver = solver_config(&doc.solver)?;
         check_units(&doc)?;
 
@@ -157,9 +158,26 @@ fn check_mode_names(doc: &SpecDoc) -> Result<(), SpecError> {
     Ok(())
 }
 
-/// The optional global CBF, an expression of the states and params.
-fn compile_global_cbf(doc: &SpecDoc, compiler: &Compiler) -> Result<Option<Expr>, SpecError> {
-    doc.global_cbf.as_ref().map(|c| compiler.compile(c, "/global_cbf", "global_cbf")).transpose()
+/// The optional global CBF: an expression of the states and params, or `{"refine": true}`, which
+/// needs every mode's `constraint` (the target is their minimum).
+fn compile_global_cbf(doc: &SpecDoc, modes: &[Mode], compiler: &Compiler) -> Result<Option<GlobalCbf>, SpecError> {
+    match &doc.global_cbf {
+        None => Ok(None),
+        Some(GlobalCbfDoc::Expr(c)) => Ok(Some(GlobalCbf::Given(compiler.compile(c, "/global_cbf", "global_cbf")?))),
+        Some(GlobalCbfDoc::Refine) => {
+            if let Some((qi, m)) = modes.iter().enumerate().find(|(_, m)| m.constraint.is_none()) {
+                return Err(SpecError::new(
+                    K::MissingConstraint,
+                    format!("/modes/{qi}"),
+                    format!(
+                        "mode `{}` has no `constraint`, but global_cbf is {{\"refine\": true}}, which keeps every mode's constraint: give each mode one",
+                        m.name
+                    ),
+                ));
+            }
+            Ok(Some(GlobalCbf::Computed))
+        }
+    }
 }
 
 /// The lattice: one axis per state with finite bounds, periodic axes named among the states, and
@@ -229,15 +247,16 @@ fn build_grid(doc: &SpecDoc, limits: &SpecLimits) -> Result<Grid, SpecError> {
     })
 }
 
-/// The points over every grid a synthesis stores (three per mode, four per transition), against
-/// the limit.
+/// The points over every grid a synthesis stores (three per mode, four per transition, and the
+/// computed global CBF), against the limit.
 fn check_total_points(
     modes: &[Mode],
     transitions: &[Transition],
+    computed_global: bool,
     grid: &Grid,
     limits: &SpecLimits,
 ) -> Result<(), SpecError> {
-    let grids_stored = (2 * modes.len() + 4 * transitions.len() + modes.len()) as u128;
+    let grids_stored = (2 * modes.len() + 4 * transitions.len() + modes.len() + usize::from(computed_global)) as u128;
     let total = grids_stored * grid.len() as u128;
     if total > limits.max_total_points as u128 {
         return Err(SpecError::new(

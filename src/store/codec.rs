@@ -194,7 +194,8 @@ pub fn decode_synthesis(
             back_unsafe: find(GridKey::transition(from, to, GridKind::BackUnsafe))?,
         });
     }
-    Ok(Synthesis { shape, modes, transitions, report })
+    let global = if aut.computes_global_cbf() { Some(find(GridKey::automaton(GridKind::Global))?) } else { None };
+    Ok(Synthesis { shape, modes, transitions, global, report })
 }
 
 #[cfg(test)]

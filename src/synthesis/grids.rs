@@ -59,12 +59,14 @@ pub struct Synthesis {
     pub shape: Vec<usize>,
     pub modes: Vec<ModeGrids>,
     pub transitions: Vec<TransitionGrids>,
+    /// The computed global CBF, when the spec asks for it (`global_cbf: {"refine": true}`).
+    pub global: Option<Vec<f32>>,
     pub report: SynthesisReport,
 }
 
 impl Synthesis {
-    /// Every grid with its name (`dry.initial`, `dry-ice.refined`), modes first, each in
-    /// the order of `GridKind::MODE` and `GridKind::TRANSITION`.
+    /// Every grid with its name (`dry.initial`, `dry-ice.refined`, `global`), modes first, each
+    /// in the order of `GridKind::MODE` and `GridKind::TRANSITION`, then the automaton's.
     pub fn named_grids<'a>(&'a self, aut: &'a Automaton) -> Vec<(GridKey, &'a [f32])> {
         let mut out = Vec::new();
         for (q, g) in self.modes.iter().enumerate() {
@@ -79,6 +81,9 @@ impl Synthesis {
                 out.push((key, g.get(kind).unwrap_or_default()));
             }
         }
+        if let Some(g) = &self.global {
+            out.push((GridKey::automaton(GridKind::Global), g.as_slice()));
+        }
         out
     }
 
@@ -87,8 +92,9 @@ impl Synthesis {
     }
 }
 
-/// What a stored grid holds (docs/contract.md, "What a synthesis computes"): three kinds per mode, four per transition. On
-/// the wire, in the store and in file names each is its snake_case name (`safe_switching`).
+/// What a stored grid holds (docs/contract.md, "What a synthesis computes"): three kinds per mode,
+/// four per transition, and the automaton's own (the computed global CBF). On the wire, in the
+/// store and in file names each is its snake_case name (`safe_switching`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum GridKind {
@@ -108,6 +114,9 @@ pub enum GridKind {
     UnsafeSwitching,
     /// `min(h_q, -h_{q,q'})`: the states of `C_q` the refinement took out (those that cannot avoid `U`).
     BackUnsafe,
+    /// The computed global CBF: one CBF for every mode, whose zero-superlevel set is the largest
+    /// set every mode can keep inside every mode's `constraint`. One per automaton.
+    Global,
 }
 
 impl GridKind {
@@ -116,6 +125,8 @@ impl GridKind {
     /// The kinds kept for every transition, in storage order.
     pub const TRANSITION: [GridKind; 4] =
         [GridKind::Refined, GridKind::SafeSwitching, GridKind::UnsafeSwitching, GridKind::BackUnsafe];
+    /// The kinds an automaton has once (not per mode or transition), when the synthesis computes them.
+    pub const AUTOMATON: [GridKind; 1] = [GridKind::Global];
 
     /// The name on the wire, in the store and in file names.
     pub fn as_str(self) -> &'static str {
@@ -127,12 +138,13 @@ impl GridKind {
             GridKind::SafeSwitching => "safe_switching",
             GridKind::UnsafeSwitching => "unsafe_switching",
             GridKind::BackUnsafe => "back_unsafe",
+            GridKind::Global => "global",
         }
     }
 
     /// The kind named `name`, if there is one.
     pub fn parse(name: &str) -> Option<GridKind> {
-        GridKind::MODE.into_iter().chain(GridKind::TRANSITION).find(|k| k.as_str() == name)
+        GridKind::MODE.into_iter().chain(GridKind::TRANSITION).chain(GridKind::AUTOMATON).find(|k| k.as_str() == name)
     }
 
     /// The mode kind named `name`: `None` for a transition kind or no kind at all.
@@ -140,14 +152,24 @@ impl GridKind {
         GridKind::parse(name).filter(|k| k.of_mode())
     }
 
-    /// The transition kind named `name`: `None` for a mode kind or no kind at all.
+    /// The transition kind named `name`: `None` for another kind or no kind at all.
     pub fn parse_transition(name: &str) -> Option<GridKind> {
-        GridKind::parse(name).filter(|k| !k.of_mode())
+        GridKind::parse(name).filter(|k| GridKind::TRANSITION.contains(k))
     }
 
-    /// True for the kinds a mode has, false for those of a transition.
+    /// The automaton kind named `name` (`global`): `None` for another kind or no kind at all.
+    pub fn parse_automaton(name: &str) -> Option<GridKind> {
+        GridKind::parse(name).filter(|k| k.of_automaton())
+    }
+
+    /// True for the kinds a mode has, false for those of a transition or the automaton.
     pub fn of_mode(self) -> bool {
         GridKind::MODE.contains(&self)
+    }
+
+    /// True for the kinds the automaton has once.
+    pub fn of_automaton(self) -> bool {
+        GridKind::AUTOMATON.contains(&self)
     }
 
     /// The names of `kinds`, comma-separated (`initial, local, safe`), for messages.
@@ -169,7 +191,8 @@ impl std::str::FromStr for GridKind {
     }
 }
 
-/// The name of one stored grid: a mode's (`to` is `None`) or a transition's.
+/// The name of one stored grid: a mode's (`to` is `None`), a transition's, or the automaton's
+/// (an automaton kind, with an empty `mode`: no mode is named so).
 #[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct GridKey {
     pub mode: String,
@@ -185,9 +208,14 @@ impl GridKey {
     pub fn transition(from: &str, to: &str, kind: GridKind) -> GridKey {
         GridKey { mode: from.into(), to: Some(to.into()), kind }
     }
-    /// The export file stem: `dry.initial` or `dry-ice.refined`.
+    /// The automaton's grid of an automaton kind (`GridKind::AUTOMATON`).
+    pub fn automaton(kind: GridKind) -> GridKey {
+        GridKey { mode: String::new(), to: None, kind }
+    }
+    /// The export file stem: `dry.initial`, `dry-ice.refined` or `global`.
     pub fn file_stem(&self) -> String {
         match &self.to {
+            None if self.kind.of_automaton() => self.kind.to_string(),
             None => format!("{}.{}", self.mode, self.kind),
             Some(to) => format!("{}-{}.{}", self.mode, to, self.kind),
         }
@@ -200,7 +228,7 @@ mod tests {
 
     #[test]
     fn grid_kinds_read_back_from_their_names_and_belong_to_modes_or_transitions() {
-        for kind in GridKind::MODE.into_iter().chain(GridKind::TRANSITION) {
+        for kind in GridKind::MODE.into_iter().chain(GridKind::TRANSITION).chain(GridKind::AUTOMATON) {
             assert_eq!(GridKind::parse(kind.as_str()), Some(kind));
             assert_eq!(kind.to_string().parse::<GridKind>(), Ok(kind));
             assert_eq!(serde_json::to_value(kind).unwrap(), kind.as_str());
@@ -211,6 +239,12 @@ mod tests {
         assert_eq!(GridKind::parse_mode("refined"), None);
         assert_eq!(GridKind::parse_transition("back_unsafe"), Some(GridKind::BackUnsafe));
         assert_eq!(GridKind::parse_transition("local"), None);
+        assert_eq!(GridKind::parse_transition("global"), None);
+        assert_eq!(GridKind::parse_mode("global"), None);
+        assert_eq!(GridKind::parse_automaton("global"), Some(GridKind::Global));
+        assert_eq!(GridKind::parse_automaton("safe"), None);
+        assert!(GridKind::Global.of_automaton() && !GridKind::Global.of_mode());
+        assert_eq!(GridKey::automaton(GridKind::Global).file_stem(), "global");
         assert_eq!(GridKind::parse("Safe"), None);
         assert_eq!(GridKind::list(&GridKind::MODE), "initial, local, safe");
         assert_eq!(GridKind::list(&GridKind::TRANSITION), "refined, safe_switching, unsafe_switching, back_unsafe");

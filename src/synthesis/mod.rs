@@ -1,16 +1,19 @@
 //! Switch-aware CBF synthesis: Algorithm 1 of the paper and the checks of Theorem 2.
 //!
 //! Owns: turning a validated `Automaton` into every grid of docs/contract.md (per mode `initial`,
-//! `local`, `safe`; per transition `safe_switching`, `unsafe_switching`, `refined`, `back_unsafe`)
-//! and the `SynthesisReport` (set volumes, solver convergence, the three Theorem 2 conditions). It
-//! is a pure function of the automaton: no storage, no HTTP, no threads beyond rayon.
+//! `local`, `safe`; per transition `safe_switching`, `unsafe_switching`, `refined`, `back_unsafe`;
+//! the computed global CBF `global`) and the `SynthesisReport` (set volumes, solver convergence,
+//! the three Theorem 2 conditions). It is a pure function of the automaton: no storage, no HTTP,
+//! no threads beyond rayon.
 //!
 //! The parts: `grids` (names and containers), `report` (the report's shape), `theorem2` (the
 //! checks), `chain` (step 2 under either semantics: the order, the rounds of a cycle), `landing`
-//! (the next mode's set read where a reset lands); this file runs the steps in order.
+//! (the next mode's set read where a reset lands), `global` (the computed global CBF); this file
+//! runs the steps in order.
 
 mod certificate;
 pub mod chain;
+mod global;
 mod grids;
 pub mod landing;
 mod repair;
@@ -36,8 +39,8 @@ use solve::{run_solve, ProgressTracker};
 
 pub use grids::{GridKey, GridKind, ModeGrids, Synthesis, TransitionGrids};
 pub use report::{
-    ChainReport, FeasibilityCheck, GuardCheck, ModeReport, NonEmptyCheck, RoundReport, SetVolume, SignChanges,
-    SolveSummary, SwitchCheck, SynthesisReport, TheoremChecks, TransitionReport,
+    ChainReport, FeasibilityCheck, GlobalReport, GuardCheck, ModeReport, NonEmptyCheck, RoundReport, SetVolume,
+    SignChanges, SolveSummary, SwitchCheck, SynthesisReport, TheoremChecks, TransitionReport,
 };
 
 /// Why a synthesis could not be completed.
@@ -84,7 +87,9 @@ pub fn synthesize_with(
     let refine_count = aut.modes.iter().filter(|m| m.refine_cbf).count();
     // A cyclic automaton's later rounds are counted as one more round's worth of solves.
     let rounds_counted = if chain::iterates(aut) { 2 } else { 1 };
-    let total_solves = (refine_count + rounds_counted * aut.transitions.len()).max(1);
+    let global_slot = aut.computes_global_cbf().then_some(refine_count + rounds_counted * aut.transitions.len());
+    let total_solves =
+        (refine_count + rounds_counted * aut.transitions.len() + usize::from(global_slot.is_some())).max(1);
     let tracker = ProgressTracker { total: total_solves, done: Mutex::new(vec![0.0; total_solves]) };
 
     // Dynamics must be finite everywhere on the grid before anything is solved.
@@ -92,12 +97,12 @@ pub fn synthesize_with(
         check_dynamics(grid, mode)?;
     }
 
-    // Step 1: local CBFs, the modes in parallel.
+    // Step 1: local CBFs, the modes in parallel; the global CBF, when computed, beside them.
     let mut refine_slots = vec![None; aut.modes.len()];
     for (slot, q) in aut.modes.iter().enumerate().filter(|(_, m)| m.refine_cbf).map(|(q, _)| q).enumerate() {
         refine_slots[q] = Some(slot);
     }
-    let step1: Vec<Result<(ModeGrids, Option<SolveSummary>), SynthesisError>> = {
+    let local_cbfs = || -> Vec<Result<(ModeGrids, Option<SolveSummary>), SynthesisError>> {
         use rayon::prelude::*;
         aut.modes
             .par_iter()
@@ -131,6 +136,9 @@ pub fn synthesize_with(
             })
             .collect()
     };
+    let global_cbf =
+        || global_slot.map(|slot| global::global_cbf(runner, aut, slot, &tracker, on_progress, cancel)).transpose();
+    let (step1, global) = rayon::join(local_cbfs, global_cbf);
     let mut modes = Vec::with_capacity(aut.modes.len());
     let mut refinements = Vec::with_capacity(aut.modes.len());
     for r in step1 {
@@ -138,6 +146,7 @@ pub fn synthesize_with(
         modes.push(g);
         refinements.push(rep);
     }
+    let global = global?;
     // Computed local CBFs are certified in their own mode before anything is refined against them.
     let mut local_repairs: Vec<Option<repair::RepairSummary>> = vec![None; aut.modes.len()];
     for (q, mode) in aut.modes.iter().enumerate().filter(|(_, m)| m.refine_cbf) {
@@ -212,11 +221,12 @@ pub fn synthesize_with(
                 solve: SolveSummary::from(&solves[k]),
             })
             .collect(),
+        global: global.as_ref().map(global::ComputedGlobal::report),
         theorem2,
         seconds: started.elapsed().as_secs_f64(),
     };
     on_progress(&SynthesisProgress { fraction: 1.0, stage: "done".into(), step: 0, residual: None });
-    Ok(Synthesis { shape: grid.shape().to_vec(), modes, transitions, report })
+    Ok(Synthesis { shape: grid.shape().to_vec(), modes, transitions, global: global.map(|g| g.values), report })
 }
 
 fn locate(grid: &Grid, node: usize) -> (Vec<usize>, Vec<f64>) {

@@ -219,6 +219,16 @@ pub struct ChainReport {
     pub fixed_point: bool,
 }
 
+/// The computed global CBF: its set and its solve.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct GlobalReport {
+    pub safe: SetVolume,
+    pub solve: SolveSummary,
+    /// What certifying it in every mode took out.
+    #[serde(default)]
+    pub repair: RepairSummary,
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct SynthesisReport {
     /// `chained` or `paper`: what each transition was refined against.
@@ -231,6 +241,9 @@ pub struct SynthesisReport {
     pub shape: Vec<usize>,
     pub modes: Vec<ModeReport>,
     pub transitions: Vec<TransitionReport>,
+    /// With `global_cbf: {"refine": true}`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub global: Option<GlobalReport>,
     pub theorem2: TheoremChecks,
     pub seconds: f64,
 }

@@ -1,5 +1,6 @@
 //! One level-set solve of a synthesis: every refinement (a mode's local CBF, a transition's refined
-//! CBF) goes through `run_solve`, the one place where a solve meets the solver, the control reserve,
+//! CBF) goes through `run_solve`, and the computed global CBF (several modes at once, not handed to
+//! the runner: it is neither stored for reuse nor checkpointed) through `run_solve_over`; the one place where a solve meets the solver, the control reserve,
 //! progress reporting and cancellation, and is handed to the synthesis's `SolveRunner` (which may
 //! take it from a store of finished solves, or resume it from a checkpoint).
 //!
@@ -9,7 +10,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 
-use crate::levelset::{self, SolveError, SolveReport};
+use crate::levelset::{self, ControlAffine, SolveError, SolveReport};
 use crate::spec::{Automaton, Mode};
 
 use super::reuse::{SolveInputs, SolveRunner};
@@ -43,6 +44,46 @@ pub(super) fn run_solve(
     on_progress: &(dyn Fn(&SynthesisProgress) + Sync),
     cancel: &AtomicBool,
 ) -> Result<(Vec<f32>, SolveReport), SynthesisError> {
+    let dynamics = reserve::Reserved::new(mode, reserve::RESERVE);
+    let inputs = SolveInputs { grid: &aut.grid, mode, dynamics: &dynamics, cfg: &aut.solver, initial, target };
+    guarded(stage, slot, tracker, on_progress, cancel, &mut |callback| runner.run(&inputs, callback))
+}
+
+/// As `run_solve`, under every mode of `modes` at once: the Hamiltonian is the minimum over the
+/// modes' (each with the control reserve), as the computed global CBF needs. One mode is
+/// `run_solve`.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn run_solve_over(
+    runner: &dyn SolveRunner,
+    aut: &Automaton,
+    modes: &[&Mode],
+    initial: &[f32],
+    target: &[f32],
+    stage: &str,
+    slot: usize,
+    tracker: &ProgressTracker,
+    on_progress: &(dyn Fn(&SynthesisProgress) + Sync),
+    cancel: &AtomicBool,
+) -> Result<(Vec<f32>, SolveReport), SynthesisError> {
+    if let [mode] = modes {
+        return run_solve(runner, aut, mode, initial, target, stage, slot, tracker, on_progress, cancel);
+    }
+    let reserved: Vec<reserve::Reserved> = modes.iter().map(|m| reserve::Reserved::new(m, reserve::RESERVE)).collect();
+    let dynamics: Vec<&dyn ControlAffine> = reserved.iter().map(|r| r as &dyn ControlAffine).collect();
+    guarded(stage, slot, tracker, on_progress, cancel, &mut |callback| {
+        levelset::solve_min_over(&aut.grid, &dynamics, initial, target, &aut.solver, callback)
+    })
+}
+
+/// Runs `solve` with progress into `slot` of `tracker` and cancellation, and names its errors.
+fn guarded(
+    stage: &str,
+    slot: usize,
+    tracker: &ProgressTracker,
+    on_progress: &(dyn Fn(&SynthesisProgress) + Sync),
+    cancel: &AtomicBool,
+    solve: &mut dyn FnMut(&mut dyn FnMut(&levelset::Progress) -> bool) -> Result<(Vec<f32>, SolveReport), SolveError>,
+) -> Result<(Vec<f32>, SolveReport), SynthesisError> {
     if cancel.load(Ordering::Relaxed) {
         return Err(SynthesisError::Cancelled);
     }
@@ -56,9 +97,7 @@ pub(super) fn run_solve(
         });
         !cancel.load(Ordering::Relaxed)
     };
-    let dynamics = reserve::Reserved::new(mode, reserve::RESERVE);
-    let inputs = SolveInputs { grid: &aut.grid, mode, dynamics: &dynamics, cfg: &aut.solver, initial, target };
-    let result = runner.run(&inputs, &mut callback);
+    let result = solve(&mut callback);
     tracker.update(slot, 1.0);
     match result {
         Ok(r) => Ok(r),

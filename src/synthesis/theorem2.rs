@@ -56,7 +56,7 @@ pub(super) fn theorem2_checks(
             }
         })
         .collect();
-    let filter = SafetyFilter::from_grids(aut.clone(), modes, transitions);
+    let filter = SafetyFilter::from_grids(aut.clone(), modes, transitions, None);
     let feasibility: Vec<FeasibilityCheck> =
         (0..aut.modes.len()).map(|q| control_feasibility(&filter, q, &modes[q].safe)).collect();
     let guard_invariant: Vec<GuardCheck> = aut

@@ -31,7 +31,7 @@ use serde_json::Value;
 use hycbf::expr::{Expr, Limits, Scope};
 use hycbf::filter::{FilterOutput, SafetyFilter};
 use hycbf::levelset::ControlAffine;
-use hycbf::spec::{Automaton, SpecErrorKind};
+use hycbf::spec::{Automaton, GlobalCbf, SpecErrorKind};
 use hycbf::wire::{self, BatchRequest, FilterRequest, FilterResponse, WireError};
 
 /// The outcome string of an accepted input.
@@ -160,7 +160,7 @@ fn check_valid_spec(aut: &Automaton) {
             assert!(t.from != t.to && t.from < aut.modes.len() && t.to < aut.modes.len());
             let _ = t.guard.value(x);
         }
-        if let Some(e) = &aut.global_cbf {
+        if let Some(GlobalCbf::Given(e)) = &aut.global_cbf {
             let _ = e.eval_grad(x, &mut grad);
         }
     }
