@@ -75,6 +75,12 @@ pub(super) fn run_solve_over(
     })
 }
 
+/// A solve's values and report.
+type Solved = Result<(Vec<f32>, SolveReport), SolveError>;
+
+/// What a solve reports its progress to; `false` cancels it.
+type ProgressFn<'a> = dyn FnMut(&levelset::Progress) -> bool + 'a;
+
 /// Runs `solve` with progress into `slot` of `tracker` and cancellation, and names its errors.
 fn guarded(
     stage: &str,
@@ -82,7 +88,7 @@ fn guarded(
     tracker: &ProgressTracker,
     on_progress: &(dyn Fn(&SynthesisProgress) + Sync),
     cancel: &AtomicBool,
-    solve: &mut dyn FnMut(&mut dyn FnMut(&levelset::Progress) -> bool) -> Result<(Vec<f32>, SolveReport), SolveError>,
+    solve: &mut dyn FnMut(&mut ProgressFn) -> Solved,
 ) -> Result<(Vec<f32>, SolveReport), SynthesisError> {
     if cancel.load(Ordering::Relaxed) {
         return Err(SynthesisError::Cancelled);
