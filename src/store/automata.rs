@@ -9,7 +9,7 @@
 use sqlx::Row;
 
 use super::changes::ChangeKind;
-use super::error::{corrupt, over_cap, StoreError};
+use super::error::{corrupt, StoreError};
 use super::job_state::{new_job_id, JobRecord, JobRow, JobStatus, JOB_COLUMNS};
 use super::solves::FREE_UNUSED_SOLVES;
 use super::Store;
@@ -135,12 +135,7 @@ impl Store {
                 }
             }
             if let (Some(size_query), Some(cap), true) = (d.size_query, cap, adds_a_job) {
-                let size: i64 = sqlx::query_scalar(size_query).fetch_one(&mut *tx).await?;
-                let adding = (canonical.len() + 1024) as u64;
-                if size.max(0) as u64 + adding > cap {
-                    tx.rollback().await?;
-                    return Err(over_cap(size.max(0) as u64, adding, cap));
-                }
+                refuse_over_cap!(tx, size_query, cap, (canonical.len() + 1024) as u64);
             }
             let inserted = sqlx::query(&insert_automaton)
                 .bind(&id)

@@ -20,7 +20,7 @@ use sqlx::Row;
 
 use super::changes::ChangeKind;
 use super::codec::{hex, EncodedSynthesis};
-use super::error::{corrupt, over_cap, StoreError};
+use super::error::{corrupt, StoreError};
 use super::Store;
 use crate::synthesis::SynthesisProgress;
 
@@ -326,11 +326,7 @@ impl Store {
                 return Ok(false);
             }
             if let (Some(size_query), Some(cap)) = (d.size_query, cap) {
-                let size: i64 = sqlx::query_scalar(size_query).fetch_one(&mut *tx).await?;
-                if size.max(0) as u64 + adding > cap {
-                    tx.rollback().await?;
-                    return Err(over_cap(size.max(0) as u64, adding, cap));
-                }
+                refuse_over_cap!(tx, size_query, cap, adding);
             }
             sqlx::query("DELETE FROM grids WHERE automaton_id = $1").bind(&job.automaton_id).execute(&mut *tx).await?;
             for g in &result.grids {

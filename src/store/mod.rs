@@ -76,6 +76,20 @@ macro_rules! write_tx {
     };
 }
 
+/// Inside a write transaction `$tx`: the store's size (`$size_query`) plus `$adding` bytes must
+/// stay within `$cap`, else the transaction is rolled back and the write fails `Full`. Used by
+/// every write that grows a store which checks its cap itself (PostgreSQL).
+macro_rules! refuse_over_cap {
+    ($tx:ident, $size_query:expr, $cap:expr, $adding:expr) => {{
+        let size: i64 = sqlx::query_scalar($size_query).fetch_one(&mut *$tx).await?;
+        let (size, adding, cap) = (size.max(0) as u64, $adding, $cap);
+        if size + adding > cap {
+            $tx.rollback().await?;
+            return Err($crate::store::error::over_cap(size, adding, cap));
+        }
+    }};
+}
+
 mod audit;
 mod automata;
 mod changes;

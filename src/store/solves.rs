@@ -9,7 +9,7 @@
 //! must not decide what a solve's key is: the synthesis hashes it.
 
 use super::codec::{pack, unpack};
-use super::error::{over_cap, StoreError};
+use super::error::StoreError;
 use super::Store;
 
 /// Run by an automaton's deletion, in its transaction, after its `solve_uses` rows are gone: frees
@@ -125,11 +125,7 @@ impl Store {
                 write_tx!(self, tx => {
                     if let (Some(lock), Some(size_query), Some(cap)) = (d.admission_lock, d.size_query, cap) {
                         sqlx::query(lock).execute(&mut *tx).await?;
-                        let size: i64 = sqlx::query_scalar(size_query).fetch_one(&mut *tx).await?;
-                        if size.max(0) as u64 + adding > cap {
-                            tx.rollback().await?;
-                            return Err(over_cap(size.max(0) as u64, adding, cap));
-                        }
+                        refuse_over_cap!(tx, size_query, cap, adding);
                     }
                     sqlx::query(insert)
                         .bind(key)
@@ -181,11 +177,7 @@ impl Store {
                 write_tx!(self, tx => {
                     if let (Some(lock), Some(size_query), Some(cap)) = (d.admission_lock, d.size_query, cap) {
                         sqlx::query(lock).execute(&mut *tx).await?;
-                        let size: i64 = sqlx::query_scalar(size_query).fetch_one(&mut *tx).await?;
-                        if size.max(0) as u64 + adding > cap {
-                            tx.rollback().await?;
-                            return Err(over_cap(size.max(0) as u64, adding, cap));
-                        }
+                        refuse_over_cap!(tx, size_query, cap, adding);
                     }
                     sqlx::query(upsert)
                         .bind(key)
